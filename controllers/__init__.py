@@ -1,0 +1,7 @@
+"""Control laws for the stage. They import no MuJoCo: sensor readings and a
+clock in, tip velocities out, so the same code could drive the real stage."""
+
+from .base import Controller, StepStatus
+from .sliding_mode import Gains, SlidingModeController, Tolerances
+
+__all__ = ["Controller", "StepStatus", "Gains", "SlidingModeController", "Tolerances"]

@@ -1,0 +1,162 @@
+"""Three-step point-to-point sliding-mode controller (paper Sec. IV, Eq. 19-28).
+
+Reconstruction (the extracted text lost signs; each law is re-derived so that
+V = s^2/2 decreases under the model the controller is given). Write the
+model's pose rate as f = F u, F = [[A + b G], [G]] (3x2), with A, b from
+Eq. 5 and G = G_theta the model's thetadot gains (Eq. 10 or the physical
+model). Errors e = target - pose; gains in the paper's units (mm, rad, mm/s).
+
+Step 1, s1 = e_theta (Eq. 20-21). u = sigma1 k_rot sgn(s1) [1, 1], with
+    sigma1 = sgn(G . [1, 1]), so thetadot = k_rot |G . [1,1]| sgn(s1) and
+    V1dot = -k_rot |G . [1,1]| |s1| < 0. The paper's sigma1 = +1 is its
+    model's sign at home; the physical model has G . [1,1] < 0 there.
+Step 2, s2 = a (x - x_d) - (y - y_d) (Eq. 24-26), a = J_d (Eq. 23): the
+    signed offset from the sliding line through the target. Under
+    thetadot = 0, u = u1 n with n = [1, -G1/G2] (u2 = -(K1/K2) u1), plus the
+    orientation hold c = [0, sigma2 k_rot sgn(s1)], sigma2 = sgn(G2). With
+    w2 = [a, -1, 0], s2dot = w2 F (u1 n + c); setting s2dot =
+    -k_sld sgn(s2) gives u1 = (-k_sld sgn(s2) - w2 F c) / (w2 F n) (the
+    paper's N_sld / (H (J_d - J_c)(...)) of Eq. 25).
+Step 3, s3 = e_x (Eq. 27-28). u = u1 n + c with
+    c = [0, sigma2 k_rot sgn(s1) + sigma3 k_sld sgn(s2)], sigma3 chosen so
+    that this term drives s2 to zero; s3dot = -(e1 F u) = -k_trl sgn(s3)
+    gives u1 = (k_trl sgn(s3) - e1 F c) / (e1 F n) (Eq. 27).
+
+Switching: a step ends when its surface is inside its tolerance; a later
+step falls back to an earlier one only when that surface leaves a much
+wider band (``Tolerances``), so the steps cannot chatter. Commands are scaled
+down together (keeping their ratio, hence thetadot = 0) to the speed limit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stage_twin.geometry import Pose, observe
+from stage_twin.kinematics import PassiveModel, sliding_slope, tip_map
+from stage_twin.params import GEOMETRY, StageGeometry
+from stage_twin.sensors import Measurement
+
+from .base import StepStatus
+
+__all__ = ["Gains", "Tolerances", "SlidingModeController"]
+
+MM = 1e-3
+
+
+@dataclass(frozen=True)
+class Gains:
+    """k = k0 + k1 |s| [mm/s], s in rad (step 1) or mm (steps 2, 3) (paper Sec. IV-D)."""
+
+    rot: tuple[float, float] = (0.001, 120.0)
+    sld: tuple[float, float] = (0.001, 10.0)
+    trl: tuple[float, float] = (0.001, 1.0)
+
+    @staticmethod
+    def value(k: tuple[float, float], s: float) -> float:
+        return k[0] + k[1] * abs(s)
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """When each step ends, and when a later step hands back to an earlier one (SI).
+
+    Steps 2 and 3 carry correction terms for the earlier surfaces (Eq. 25,
+    27), so an earlier surface may wander while a later step runs (step 3
+    follows the thetadot = 0 path, which curves away from the straight
+    sliding line far from the target). Only leaving the wide fallback band
+    hands control back; the gap between the bands is the hysteresis."""
+
+    theta: float = math.radians(1e-5)
+    """Step 1 ends when |s1| < theta [rad]."""
+    line: float = 5e-9
+    """Step 2 ends when |s2| < line [m]."""
+    theta_fallback: float = math.radians(0.05)
+    """Steps 2-3 fall back to step 1 when |s1| exceeds this [rad]."""
+    line_fallback: float = 0.5e-3
+    """Step 3 falls back to step 2 when |s2| exceeds this [m]."""
+
+
+@dataclass
+class SlidingModeController:
+    """The paper's controller around a given passive-DOF model (paper or physical)."""
+
+    model: PassiveModel
+    gains: Gains = field(default_factory=Gains)
+    tolerances: Tolerances = field(default_factory=Tolerances)
+    max_speed: float = 20e-3
+    """Tip speed limit [m/s]; commands are scaled down together to it."""
+    geometry: StageGeometry = GEOMETRY
+
+    def __post_init__(self) -> None:
+        self.target: Pose | None = None
+        self.slope = float("nan")
+        self._status = StepStatus(1, (0.0, 0.0, 0.0), Pose(0.0, 0.0, 0.0))
+
+    @property
+    def status(self) -> StepStatus:
+        return self._status
+
+    def reset(self, target: Pose) -> None:
+        self.target = target
+        self.slope = sliding_slope(self.model, target, self.geometry)
+        self._step = 1
+
+    def surfaces(self, pose: Pose) -> tuple[float, float, float]:
+        """s1 [rad], s2 [m], s3 [m] at ``pose``."""
+        t = self.target
+        s1 = t.theta - pose.theta
+        s2 = self.slope * (pose.x - t.x) - (pose.y - t.y)
+        s3 = t.x - pose.x
+        return s1, s2, s3
+
+    def _next_step(self, s1: float, s2: float) -> int:
+        tol = self.tolerances
+        step = self._step
+        if step > 1 and abs(s1) > tol.theta_fallback:
+            step = 1
+        if step > 2 and abs(s2) > tol.line_fallback:
+            step = 2
+        if step == 1 and abs(s1) < tol.theta:
+            step = 2
+        if step == 2 and abs(s2) < tol.line:
+            step = 3
+        return step
+
+    def update(self, measurement: Measurement, t: float) -> np.ndarray:
+        if self.target is None:
+            raise RuntimeError("controller.reset(target) must be called before update")
+        pose, _ = observe(measurement.tips, measurement.y_qb, self.geometry)
+        s1, s2, s3 = self.surfaces(pose)
+        self._step = self._next_step(s1, s2)
+        u = self.command(pose, self._step, s1, s2, s3)
+        self._status = StepStatus(self._step, (s1, s2, s3), pose)
+        return u
+
+    def command(self, pose: Pose, step: int, s1: float, s2: float, s3: float) -> np.ndarray:
+        """The reaching law of ``step`` at ``pose`` (module doc) [m/s]."""
+        g = self.model.theta_gains(pose)
+        a, b = tip_map(pose, self.geometry)
+        f = np.vstack([a + np.outer(b, g), g])  # rows xdot, ydot, thetadot per unit u
+        k_rot = Gains.value(self.gains.rot, s1) * MM
+        if step == 1:
+            u = math.copysign(1.0, g.sum()) * k_rot * np.sign(s1) * np.ones(2)
+        else:
+            n = np.array([1.0, -g[0] / g[1]])
+            c = np.array([0.0, math.copysign(1.0, g[1]) * k_rot * np.sign(s1)])
+            w2 = np.array([self.slope, -1.0, 0.0])
+            k_sld = Gains.value(self.gains.sld, s2 / MM) * MM
+            if step == 2:
+                u1 = (-k_sld * np.sign(s2) - w2 @ f @ c) / (w2 @ f @ n)
+            else:
+                hold_line = -math.copysign(1.0, w2 @ f[:, 1])
+                c[1] += hold_line * k_sld * np.sign(s2)
+                k_trl = Gains.value(self.gains.trl, s3 / MM) * MM
+                e1 = np.array([1.0, 0.0, 0.0])
+                u1 = (k_trl * np.sign(s3) - e1 @ f @ c) / (e1 @ f @ n)
+            u = u1 * n + c
+        peak = float(np.max(np.abs(u)))
+        return u * (self.max_speed / peak) if peak > self.max_speed else u

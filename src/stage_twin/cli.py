@@ -1,0 +1,174 @@
+"""The ``stage-twin`` command (also ``python -m stage_twin``).
+
+Every sub-command reads um and deg, works in SI inside, and exits with 2 and
+a one-line message on bad input. Results are written as they are produced,
+so an error in a later trial loses nothing already written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from .geometry import Pose
+from .params import ParameterError
+from .twin import ModelError
+
+__all__ = ["main"]
+
+EXPERIMENT_NAMES = ("exp1", "exp2", "exp3")
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit code 2."""
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    return v
+
+
+def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
+    p.add_argument("--model", choices=("paper", "physical"), default=default,
+                   help="passive-DOF model inside the controller: Eq. 13 as printed "
+                        f"('paper') or the zero-momentum model ('physical'); default {default}")
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="stage-twin",
+        description="MuJoCo digital twin of the Park & Desai (2016) underactuated XY-theta stage.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    mv = sub.add_parser("move", help="one closed-loop move on the twin from home")
+    mv.add_argument("--target", nargs=3, type=_finite, required=True,
+                    metavar=("X_UM", "Y_UM", "THETA_DEG"), help="target pose of O in um, um, deg")
+    mv.add_argument("--seed", type=int, default=0)
+    _add_model(mv)
+    mv.add_argument("--max-time", type=_finite, default=120.0, help="simulated-time limit [s]")
+    mv.add_argument("--json", action="store_true", help="print one JSON object")
+
+    ex = sub.add_parser("experiment", help="the paper's Exp 1-3 (Table II) on the twin")
+    ex.add_argument("name", choices=EXPERIMENT_NAMES)
+    ex.add_argument("--trials", type=_positive_int, default=None, help="default: the paper's 5")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--out", type=Path, default=Path("runs"))
+    _add_model(ex)
+    ex.add_argument("--max-time", type=_finite, default=120.0)
+
+    rp = sub.add_parser("reproduce", help="reproduce a table or figure of the paper")
+    rp.add_argument("what", choices=("table2", "fig7"))
+    rp.add_argument("--trials", type=_positive_int, default=None)
+    rp.add_argument("--seed", type=int, default=0)
+    rp.add_argument("--out", type=Path, default=Path("runs"))
+    _add_model(rp)
+    rp.add_argument("--max-time", type=_finite, default=120.0)
+    return parser
+
+
+def _print_move(result, as_json: bool) -> None:
+    s = result.summary()
+    if as_json:
+        print(json.dumps(s, default=float))
+        return
+    fmt = lambda p: f"[{p[0]:.3f} um, {p[1]:.3f} um, {p[2]:.5f} deg]"
+    print(f"target   {fmt(s['target'])}")
+    print(f"true     {fmt(s['true'])}")
+    print(f"measured {fmt(s['measured'])}")
+    print(f"{'converged' if s['converged'] else 'NOT converged'}: {s['reason']}; "
+          f"settled at {s['settle_time_s']:.2f} s of {s['sim_time_s']:.2f} s simulated "
+          f"({s['wall_time_s']:.1f} s wall)")
+
+
+def _cmd_move(args) -> int:
+    from .loop import MoveConfig, run_move
+
+    config = MoveConfig(target=Pose.from_user(*args.target), model=args.model,
+                        max_time=args.max_time).validate()
+    result = run_move(config, seed=args.seed)
+    _print_move(result, args.json)
+    return 0 if result.converged else 1
+
+
+def _run_named(name: str, args, out_root: Path) -> dict:
+    from .experiments import load_experiment, run_experiment, write_results
+
+    spec = load_experiment(name)
+    out = out_root / spec.name
+    print(f"{spec.title}: {args.trials or spec.trials} trial(s), controller model "
+          f"'{args.model}', results in {out}/", flush=True)
+
+    def progress(r):
+        s = r.summary()
+        e = s["error_true"]
+        print(f"  seed {r.seed}: {'converged' if r.converged else 'NOT converged'} ({r.reason}); "
+              f"true error [{e[0]:+.3f} um, {e[1]:+.3f} um, {e[2]:+.5f} deg], "
+              f"settled {s['settle_time_s']:.2f} s, {s['wall_time_s']:.1f} s wall", flush=True)
+
+    results = run_experiment(spec, trials=args.trials, seed=args.seed, model=args.model,
+                             max_time=args.max_time, progress=progress)
+    return write_results(out, spec, results)
+
+
+def _cmd_experiment(args) -> int:
+    from .experiments import format_table2
+
+    summary = _run_named(args.name, args, args.out)
+    print(format_table2([summary]))
+    return 0 if summary["converged"] == summary["trials"] else 1
+
+
+def _cmd_reproduce(args) -> int:
+    from .experiments import format_table2
+
+    if args.what == "fig7":
+        from .plots import reproduce_fig7
+
+        return reproduce_fig7(args.out / "fig7")
+    summaries = []
+    for name in EXPERIMENT_NAMES:
+        summaries.append(_run_named(name, args, args.out))
+        # Rewrite the table after each experiment: nothing already run is lost.
+        text = format_table2(summaries)
+        (args.out / "table2.txt").write_text(text + "\n")
+    print()
+    print(text)
+    print(f"\nwritten: {args.out / 'table2.txt'}")
+    return 0 if all(s["converged"] == s["trials"] for s in summaries) else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    handlers = {"move": _cmd_move, "experiment": _cmd_experiment, "reproduce": _cmd_reproduce}
+    try:
+        return handlers[args.command](args)
+    except (ParameterError, ModelError, UsageError) as exc:
+        print(f"stage-twin: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("stage-twin: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,204 @@
+"""The paper's experiments (Exp 1-3 of Table II, Fig. 7) as library code.
+
+Each experiment is a TOML file in ``experiments/``; ``run_experiment`` runs
+its trials on the twin (each trial its own seed from one SeedSequence:
+different sensor noise and start-pose disturbance) and ``write_results``
+stores them where a user can load them: ``trials.csv``, ``trials.parquet``
+(one row per trial), ``paths.parquet`` (every tick of every trial) and
+``summary.json`` (resolved configuration, versions, statistics).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import platform
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .geometry import Pose
+from .loop import MoveConfig, MoveResult, run_move
+from .params import ParameterError, TwinParams
+
+__all__ = ["EXPERIMENTS_DIR", "load_experiment", "ExperimentSpec", "run_experiment",
+           "write_results", "table2_rows", "format_table2", "versions", "trial_config"]
+
+EXPERIMENTS_DIR = Path(__file__).resolve().parents[2] / "experiments"
+
+START_JITTER = (0.5e-6, math.radians(5e-4))
+"""Seeded start-pose disturbance of each trial: std 0.5 um in x and y and
+5e-4 deg in theta (chosen: the repeatability with which the real stage is
+homed before a trial; the paper does not print it)."""
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    name: str
+    title: str
+    target: Pose
+    trials: int = 5
+    plant: str = "twin"
+    model: str = "physical"
+    paper: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def load_experiment(name_or_path: str) -> ExperimentSpec:
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = EXPERIMENTS_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in EXPERIMENTS_DIR.glob("*.toml")))
+        raise ParameterError(f"experiment {name_or_path!r} not found (known: {known})")
+    try:
+        raw = tomllib.loads(path.read_text())
+        x_um, y_um, th_deg = (float(v) for v in raw["target"])
+    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ParameterError(f"experiment file {path} is malformed: {exc}") from None
+    paper = {k: v for k, v in raw.items() if k.startswith("paper")}
+    return ExperimentSpec(
+        name=raw.get("name", path.stem), title=raw.get("title", path.stem),
+        target=Pose.from_user(x_um, y_um, th_deg), trials=int(raw.get("trials", 1)),
+        plant=raw.get("plant", "twin"), model=raw.get("model", "physical"), paper=paper)
+
+
+def trial_config(spec: ExperimentSpec, model: str | None = None,
+                 twin: TwinParams | None = None, max_time: float = 120.0) -> MoveConfig:
+    """The MoveConfig of one trial of ``spec``."""
+    twin = twin or TwinParams()
+    if spec.plant == "kinematic":
+        twin = dataclasses.replace(twin, sensors=twin.sensors.ideal())
+    return MoveConfig(target=spec.target, model=model or spec.model, plant=spec.plant, twin=twin,
+                      start_jitter=START_JITTER if spec.plant == "twin" else (0.0, 0.0),
+                      max_time=max_time)
+
+
+def run_experiment(spec: ExperimentSpec, trials: int | None = None, seed: int = 0,
+                   model: str | None = None, twin: TwinParams | None = None,
+                   max_time: float = 120.0,
+                   recorder_factory: Callable[[int], Any] | None = None,
+                   progress: Callable[[MoveResult], None] | None = None) -> list[MoveResult]:
+    """Run the trials of ``spec``; trial i uses the i-th child of SeedSequence(seed)."""
+    n = spec.trials if trials is None else trials
+    if n < 1:
+        raise ParameterError(f"trials = {n} must be >= 1")
+    config = trial_config(spec, model, twin, max_time)
+    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
+    results = []
+    for i, s in enumerate(seeds):
+        rec = recorder_factory(i) if recorder_factory else None
+        r = run_move(config, seed=s, recorder=rec)
+        results.append(r)
+        if progress:
+            progress(r)
+    return results
+
+
+def versions() -> dict[str, str]:
+    import mujoco
+
+    from . import __version__
+
+    out = {"stage_twin": __version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
+           "python": platform.python_version()}
+    try:
+        import rerun
+
+        out["rerun_sdk"] = rerun.__version__
+    except ImportError:  # pragma: no cover
+        pass
+    return out
+
+
+def _trial_rows(spec_name: str, results: list[MoveResult]) -> list[dict[str, Any]]:
+    rows = []
+    for i, r in enumerate(results):
+        s = r.summary()
+        rows.append({
+            "experiment": spec_name, "trial": i, "seed": r.seed, "model": s["model"],
+            "converged": s["converged"], "reason": s["reason"],
+            "settle_time_s": s["settle_time_s"], "sim_time_s": s["sim_time_s"],
+            "wall_time_s": s["wall_time_s"],
+            **{f"target_{k}": v for k, v in zip(("x_um", "y_um", "theta_deg"), s["target"])},
+            **{f"true_{k}": v for k, v in zip(("x_um", "y_um", "theta_deg"), s["true"])},
+            **{f"meas_{k}": v for k, v in zip(("x_um", "y_um", "theta_deg"), s["measured"])},
+        })
+    return rows
+
+
+def _stats(results: list[MoveResult], key: str) -> dict[str, list[float]]:
+    vals = np.array([r.summary()[key] for r in results], float)
+    return {"mean": vals.mean(axis=0).tolist(),
+            "std": (vals.std(axis=0, ddof=1) if len(vals) > 1 else np.zeros(3)).tolist()}
+
+
+def write_results(out_dir: Path, spec: ExperimentSpec, results: list[MoveResult],
+                  extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write CSV/Parquet/JSON for one experiment into ``out_dir``; returns the summary."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = _trial_rows(spec.name, results)
+    table = pa.Table.from_pylist(rows)
+    pq.write_table(table, out_dir / "trials.parquet")
+    pacsv.write_csv(table, out_dir / "trials.csv")
+    paths = []
+    for i, r in enumerate(results):
+        cols = {k: v for k, v in r.samples.items()}
+        n = len(cols["t"])
+        paths.append(pa.table({"trial": np.full(n, i), **cols}))
+    if paths:
+        pq.write_table(pa.concat_tables(paths), out_dir / "paths.parquet")
+    summary = {
+        "experiment": spec.name, "title": spec.title, "target": spec.target.to_user(),
+        "trials": len(results), "converged": sum(r.converged for r in results),
+        "measured": _stats(results, "measured"), "true": _stats(results, "true"),
+        "paper": spec.paper,
+        "config": _jsonable(dataclasses.asdict(results[0].config)) if results else None,
+        "versions": versions(), **(extra or {}),
+    }
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    return summary
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    return obj
+
+
+def table2_rows(summaries: list[dict[str, Any]]) -> list[list[str]]:
+    """Rows of Table II beside the twin's: D, paper M, twin M, twin true (and I when present)."""
+    fmt = lambda m, s: "  ".join(f"{a:9.2f} +- {b:5.2f}" for a, b in zip(m, s))
+    rows = []
+    for s in summaries:
+        name = s["experiment"]
+        rows.append([name, "D (target)", "  ".join(f"{v:9.2f}         " for v in s["target"])])
+        if "paper_M" in s["paper"]:
+            rows.append([name, "M paper", fmt(s["paper"]["paper_M"]["mean"], s["paper"]["paper_M"]["std"])])
+        rows.append([name, "M twin", fmt(s["measured"]["mean"], s["measured"]["std"])])
+        if "paper_I" in s["paper"]:
+            rows.append([name, "I paper", fmt(s["paper"]["paper_I"]["mean"], s["paper"]["paper_I"]["std"])])
+        if "image" in s:
+            rows.append([name, "I twin", fmt(s["image"]["mean"], s["image"]["std"])])
+        rows.append([name, "true twin", fmt(s["true"]["mean"], s["true"]["std"])])
+        rows.append([name, "converged", f"{s['converged']}/{s['trials']}"])
+    return rows
+
+
+def format_table2(summaries: list[dict[str, Any]]) -> str:
+    head = f"{'exp':5s} {'row':11s} {'x (um)':>18s}  {'y (um)':>18s}  {'theta (deg)':>18s}"
+    lines = [head, "-" * len(head)]
+    for exp, row, vals in table2_rows(summaries):
+        lines.append(f"{exp:5s} {row:11s} {vals}")
+    return "\n".join(lines)

@@ -1,0 +1,184 @@
+"""Frames and planar geometry of the stage: the one place for conventions.
+
+Conventions (checked against the paper by ``tests/test_geometry.py``):
+
+* World frame {W}: fixed, z up, theta > 0 counter-clockwise. Tip Q of PZT1
+  moves along x_W on the line y = D_y; tip P of PZT2 moves along y_W on the
+  line x = D_x (D_x = -47.5 mm, D_y = 47.5 mm). At home the body origin O
+  (where the guide lines cross) is at the world origin.
+* Body frame {B}: origin O; x_B along the guide that carries P, y_B along
+  the guide that carries Q, both pointing from O towards the tips so that
+  x_P^B, y_Q^B > 0 (paper Sec. III-B). At theta = 0, x_B = -x_W and
+  y_B = +y_W, so {B} is a mirrored frame: the rotation of Eq. 1 is
+
+      R_B^W = [[-cos th, -sin th], [-sin th, cos th]]   (det = -1),
+
+  i.e. a physical rotation by +theta composed with the mirror x -> -x. This
+  is the only reading that reproduces Table I's
+  O_W = [D_x + x_P^B cos th, y_P + x_P^B sin th] and Eq. 3's
+  Q_W = [x_O - y_Q^B sin th, y_O + y_Q^B cos th] = [x_Q, D_y].
+* Every function takes and returns SI units (m, rad).
+
+Points of Fig. 2: P, Q (tips), M (midpoint of PQ), S = (D_x, D_y) (where
+the PZT lines cross), T = P + Q - O (where the guide normals through the
+tips cross: the centre of rotation with the tips locked), and the paper's
+CoR A, on the bisector of angle SMT. O, S, T and A all lie on the circle of
+diameter PQ (Fig. 4).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import GEOMETRY, ParameterError, StageGeometry
+
+__all__ = [
+    "Pose",
+    "Tips",
+    "rotation_body_to_world",
+    "body_to_world",
+    "tips_from_pose",
+    "guide_positions",
+    "alpha_of_pose",
+    "observe",
+    "points_of_pose",
+    "check_reachable",
+    "cross2",
+]
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Planar pose of the stage: O_W = (x, y) [m] and theta [rad]."""
+
+    x: float
+    y: float
+    theta: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+    @classmethod
+    def from_user(cls, x_um: float, y_um: float, theta_deg: float) -> "Pose":
+        return cls(x_um * 1e-6, y_um * 1e-6, math.radians(theta_deg))
+
+    def to_user(self) -> list[float]:
+        """[x_um, y_um, theta_deg]."""
+        return [self.x * 1e6, self.y * 1e6, math.degrees(self.theta)]
+
+
+@dataclass(frozen=True)
+class Tips:
+    """What the two PZT sensors read: x_Q (PZT1) and y_P (PZT2) [m]."""
+
+    x_q: float
+    y_p: float
+
+
+def cross2(a, b) -> float:
+    """z-component of the planar cross product a x b."""
+    return a[0] * b[1] - a[1] * b[0]
+
+
+def rotation_body_to_world(theta: float) -> np.ndarray:
+    """R_B^W of Eq. 1 (planar part), mirrored frame: columns are x_B, y_B in {W}."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[-c, -s], [-s, c]])
+
+
+def body_to_world(pose: Pose, point_b) -> np.ndarray:
+    """Eq. 29: a point given in {B} [m], expressed in {W} [m]."""
+    return rotation_body_to_world(pose.theta) @ np.asarray(point_b, float) + [pose.x, pose.y]
+
+
+def _xy(pose: Pose, g: StageGeometry) -> tuple[float, float]:
+    """X_O = x_O - D_x and Y_O = D_y - y_O (Eq. 5)."""
+    return pose.x - g.d_x, g.d_y - pose.y
+
+
+def guide_positions(pose: Pose, g: StageGeometry = GEOMETRY) -> tuple[float, float]:
+    """(x_P^B, y_Q^B) [m]: where the carriages sit on their guides (Eq. 11)."""
+    big_x, big_y = _xy(pose, g)
+    c = math.cos(pose.theta)
+    return big_x / c, big_y / c
+
+
+def tips_from_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> Tips:
+    """Actuator positions that put the stage at ``pose`` (inverse of Table I).
+
+    From Eq. 3, Q_W = O_W + y_Q^B (-sin th, cos th) with y_Q = D_y, and
+    P_W = O_W + x_P^B (-cos th, -sin th) with x_P = D_x:
+    x_Q = x_O - Y_O tan th, y_P = y_O - X_O tan th.
+    """
+    big_x, big_y = _xy(pose, g)
+    t = math.tan(pose.theta)
+    return Tips(x_q=pose.x - big_y * t, y_p=pose.y - big_x * t)
+
+
+def alpha_of_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> float:
+    """alpha = angle QPO, tan alpha = y_Q^B / x_P^B = Y_O / X_O (Eq. 11) [rad]."""
+    big_x, big_y = _xy(pose, g)
+    return math.atan2(big_y, big_x)
+
+
+def observe(tips: Tips, y_qb: float, g: StageGeometry = GEOMETRY) -> tuple[Pose, float]:
+    """Table I: the state from the two PZT sensors and the fiber-optic y_Q^B.
+
+    Returns (pose, alpha). r = PQ/2; x_P^B = sqrt(4 r^2 - y_Q^B^2);
+    alpha = atan(y_Q^B / x_P^B); theta = atan((D_y - y_P)/(x_Q - D_x)) - alpha;
+    O_W = [D_x + x_P^B cos th, y_P + x_P^B sin th].
+    """
+    pq2 = (tips.x_q - g.d_x) ** 2 + (g.d_y - tips.y_p) ** 2
+    if not 0.0 < y_qb < math.sqrt(pq2):
+        raise ValueError(f"y_Q^B = {y_qb * 1e3:.3f} mm outside (0, PQ = {math.sqrt(pq2) * 1e3:.3f} mm)")
+    x_pb = math.sqrt(pq2 - y_qb**2)
+    alpha = math.atan2(y_qb, x_pb)
+    theta = math.atan2(g.d_y - tips.y_p, tips.x_q - g.d_x) - alpha
+    pose = Pose(g.d_x + x_pb * math.cos(theta), tips.y_p + x_pb * math.sin(theta), theta)
+    return pose, alpha
+
+
+def points_of_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> dict[str, np.ndarray]:
+    """The named points of Fig. 2 in {W} [m]: O, P, Q, M, S, T, A, C and the
+    radius r of the circle with diameter PQ."""
+    x_pb, y_qb = guide_positions(pose, g)
+    o = np.array([pose.x, pose.y])
+    r_bw = rotation_body_to_world(pose.theta)
+    p = o + r_bw @ [x_pb, 0.0]
+    q = o + r_bw @ [0.0, y_qb]
+    m = 0.5 * (p + q)
+    r = 0.5 * float(np.hypot(*(q - p)))
+    alpha = alpha_of_pose(pose, g)
+    # A - M = r(-cos alpha, sin alpha): bisector of angle SMT (see module doc).
+    a = m + r * np.array([-math.cos(alpha), math.sin(alpha)])
+    return {
+        "O": o, "P": p, "Q": q, "M": m,
+        "S": np.array([g.d_x, g.d_y]), "T": p + q - o, "A": a,
+        "C": o + r_bw @ np.asarray(g.com_body), "r": np.array(r),
+    }
+
+
+def check_reachable(pose: Pose, g: StageGeometry = GEOMETRY, margin: float = 0.0) -> None:
+    """Raise ParameterError naming the limit if ``pose`` is outside the
+    mechanism's reach: PZT strokes, guide ends, or the angular range."""
+    lim = g.hand_rotation_limit
+    if not abs(pose.theta) < lim:
+        raise ParameterError(
+            f"target theta = {math.degrees(pose.theta):.3f} deg is outside the angular "
+            f"range +-{math.degrees(lim):.1f} deg")
+    lo, hi = g.pzt_range
+    tips = tips_from_pose(pose, g)
+    for name, v in (("PZT1 x_Q", tips.x_q), ("PZT2 y_P", tips.y_p)):
+        if not lo + margin <= v <= hi - margin:
+            raise ParameterError(
+                f"target needs {name} = {v * 1e3:.3f} mm, outside the stroke "
+                f"[{(lo + margin) * 1e3:.3f}, {(hi - margin) * 1e3:.3f}] mm")
+    glo, ghi = g.guide_travel
+    for name, v in zip(("x_P^B", "y_Q^B"), guide_positions(pose, g)):
+        if not glo + margin <= v <= ghi - margin:
+            raise ParameterError(
+                f"target needs carriage {name} = {v * 1e3:.3f} mm, outside the guide "
+                f"travel [{(glo + margin) * 1e3:.3f}, {(ghi - margin) * 1e3:.3f}] mm")

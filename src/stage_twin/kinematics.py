@@ -1,0 +1,237 @@
+"""Kinematic models of the stage: the paper's Eq. 5-13 and a physical model.
+
+Both models share the exact rigid-body constraint of Eq. 5 (derived from
+the two guide constraints, see ``docs/derivations.md``):
+
+    xdot_O = C^2 u1 - S C u2 + thetadot (Y_O - X_O T)
+    ydot_O = S C u1 + C^2 u2 + thetadot (X_O + Y_O T)          (Eq. 5)
+
+with C = cos th, S = sin th, T = tan th, X_O = x_O - D_x, Y_O = D_y - y_O.
+They differ only in how the passive degree of freedom moves, i.e. in the
+row vector G_theta with thetadot = G_theta . [u1, u2]:
+
+* ``PaperModel``: Eq. 10, thetadot = (C/H)(K1 u1 + K2 u2) with
+
+      H  = 2 I_C C / m + C_x (X_O - C(a+th) R) + C_y (Y_O - S(a+th) R)
+      K1 = Y_O - 2 C_y C + S(a+th) R
+      K2 = X_O - 2 C_x C + C(a+th) R,       R = sqrt(X_O^2 + Y_O^2).
+
+  The extracted text lost the minus signs; these are the only signs for
+  which Eq. 10 equals a direct solution of Eq. 6 as printed,
+  m d x v_C = (I_C + m d.d) thetadot with d = C - A (Eq. 9), to 1e-15
+  (``tests/test_kinematics.py``).
+* ``PhysicalModel``: the stage started from rest with frictionless guides
+  and hinges. Both guide reactions act along lines through
+  T = P + Q - O, so the angular momentum about T stays zero:
+  I_C thetadot + m (C - T) x v_C = 0. Equivalently the motion is the
+  tip-velocity-constrained motion of least kinetic energy. With
+  rho^2 = I_C / m this gives thetadot = -(C-T) x v_C0 / (rho^2 + |C-T|^2),
+  v_C0 the CoM velocity at thetadot = 0. The same form, with rho the
+  friction radius mu_t / mu, is the quasi-static motion when stage-base
+  Coulomb friction at the CoM dominates (least dissipation).
+
+Everything is SI; the state X = [x_O, y_O, theta, alpha] of Eq. 13.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from .geometry import Pose, alpha_of_pose, cross2, points_of_pose
+from .params import GEOMETRY, StageGeometry
+
+__all__ = [
+    "PassiveModel",
+    "PaperModel",
+    "PhysicalModel",
+    "make_model",
+    "MODEL_NAMES",
+    "tip_map",
+    "pose_rate",
+    "state_rate",
+    "paper_eq6_theta_rate",
+    "vector_fields",
+    "lie_bracket_ranks",
+    "sliding_slope",
+    "jc",
+]
+
+MODEL_NAMES = ("paper", "physical")
+
+
+def tip_map(pose: Pose, g: StageGeometry = GEOMETRY) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 5 as v_O = A u + b thetadot: returns (A [2x2], b [2]) [m/rad]."""
+    c, s, t = math.cos(pose.theta), math.sin(pose.theta), math.tan(pose.theta)
+    big_x, big_y = pose.x - g.d_x, g.d_y - pose.y
+    a = np.array([[c * c, -s * c], [s * c, c * c]])
+    b = np.array([big_y - big_x * t, big_x + big_y * t])
+    return a, b
+
+
+class PassiveModel(Protocol):
+    """How the passive degree of freedom moves: thetadot = G_theta . u."""
+
+    name: str
+
+    def theta_gains(self, pose: Pose, alpha: float | None = None) -> np.ndarray:
+        """G_theta [rad/m], shape (2,). ``alpha`` overrides Eq. 11 (for the
+        paper's 4-state fields, where alpha is a state of its own)."""
+        ...
+
+
+class PaperModel:
+    """Eq. 10/13 of the paper, with the signs reconstructed (module doc)."""
+
+    name = "paper"
+
+    def __init__(self, g: StageGeometry = GEOMETRY):
+        self.g = g
+
+    def h_k1_k2(self, pose: Pose, alpha: float | None = None) -> tuple[float, float, float]:
+        """H, K1, K2 of Eq. 10 [m]."""
+        g = self.g
+        a = alpha_of_pose(pose, g) if alpha is None else alpha
+        c = math.cos(pose.theta)
+        big_x, big_y = pose.x - g.d_x, g.d_y - pose.y
+        r = math.hypot(big_x, big_y)
+        cx, cy = g.com_body
+        ca, sa = math.cos(a + pose.theta), math.sin(a + pose.theta)
+        h = 2 * g.inertia_c * c / g.mass + cx * (big_x - ca * r) + cy * (big_y - sa * r)
+        k1 = big_y - 2 * cy * c + sa * r
+        k2 = big_x - 2 * cx * c + ca * r
+        return h, k1, k2
+
+    def theta_gains(self, pose: Pose, alpha: float | None = None) -> np.ndarray:
+        h, k1, k2 = self.h_k1_k2(pose, alpha)
+        return math.cos(pose.theta) / h * np.array([k1, k2])
+
+
+class PhysicalModel:
+    """Zero angular momentum about T (frictionless, from rest); see module doc.
+
+    ``rho`` is the radius [m] weighting rotation against CoM translation:
+    sqrt(I_C/m) (default, inertia) or the friction radius mu_t/mu.
+    """
+
+    name = "physical"
+
+    def __init__(self, g: StageGeometry = GEOMETRY, rho: float | None = None):
+        self.g = g
+        self.rho2 = g.inertia_c / g.mass if rho is None else rho**2
+
+    def theta_gains(self, pose: Pose, alpha: float | None = None) -> np.ndarray:
+        pts = points_of_pose(pose, self.g)
+        a, _ = tip_map(pose, self.g)
+        ct = pts["C"] - pts["T"]
+        # thetadot = -(C-T) x (A u) / (rho^2 + |C-T|^2), linear in u.
+        row = np.array([cross2(ct, a[:, 0]), cross2(ct, a[:, 1])])
+        return -row / (self.rho2 + ct @ ct)
+
+
+def make_model(name: str, g: StageGeometry = GEOMETRY) -> PassiveModel:
+    if name == "paper":
+        return PaperModel(g)
+    if name == "physical":
+        return PhysicalModel(g)
+    raise ValueError(f"model = {name!r} must be one of {', '.join(MODEL_NAMES)}")
+
+
+def paper_eq6_theta_rate(pose: Pose, u, g: StageGeometry = GEOMETRY) -> float:
+    """thetadot solved directly from Eq. 6 as printed, m d x v_C = (I_C + m d.d)
+    thetadot, with d = C - A (Eq. 9) and v_C from Eq. 8. Used to check Eq. 10."""
+    pts = points_of_pose(pose, g)
+    a, _ = tip_map(pose, g)
+    ct = pts["C"] - pts["T"]
+    w = np.array([-ct[1], ct[0]])  # dv_C/dthetadot = z x (C - T)
+    v_c0 = a @ np.asarray(u, float)
+    d = pts["C"] - pts["A"]
+    m = g.mass
+    return m * cross2(d, v_c0) / (g.inertia_c + m * d @ d - m * cross2(d, w))
+
+
+def pose_rate(model: PassiveModel, pose: Pose, u, alpha: float | None = None,
+              g: StageGeometry = GEOMETRY) -> np.ndarray:
+    """[xdot_O, ydot_O, thetadot] for tip velocities u = [u1, u2] (Eq. 5 + model)."""
+    u = np.asarray(u, float)
+    thetadot = float(model.theta_gains(pose, alpha) @ u)
+    a, b = tip_map(pose, g)
+    v = a @ u + b * thetadot
+    return np.array([v[0], v[1], thetadot])
+
+
+def state_rate(model: PassiveModel, state, u, g: StageGeometry = GEOMETRY) -> np.ndarray:
+    """Eq. 13: Xdot for X = [x_O, y_O, theta, alpha].
+
+    alphadot follows from differentiating Eq. 11:
+    alphadot = -thetadot - C^2 [u1 (X_O T + Y_O) + u2 (X_O - Y_O T)] / (X_O^2 + Y_O^2).
+    """
+    x, y, th, al = (float(v) for v in state)
+    pose = Pose(x, y, th)
+    rate = pose_rate(model, pose, u, al, g)
+    c, t = math.cos(th), math.tan(th)
+    big_x, big_y = x - g.d_x, g.d_y - y
+    u1, u2 = float(u[0]), float(u[1])
+    alphadot = -rate[2] - c * c * (u1 * (big_x * t + big_y) + u2 * (big_x - big_y * t)) / (
+        big_x**2 + big_y**2)
+    return np.array([rate[0], rate[1], rate[2], alphadot])
+
+
+def vector_fields(model: PassiveModel, g: StageGeometry = GEOMETRY):
+    """g1, g2 of Eq. 16 as functions of the 4-state X."""
+    return (lambda s: state_rate(model, s, (1.0, 0.0), g),
+            lambda s: state_rate(model, s, (0.0, 1.0), g))
+
+
+def _jacobian(f, s: np.ndarray, h: np.ndarray) -> np.ndarray:
+    cols = []
+    for i in range(len(s)):
+        e = np.zeros_like(s)
+        e[i] = h[i]
+        cols.append((f(s + e) - f(s - e)) / (2 * h[i]))
+    return np.array(cols).T
+
+
+def _bracket(f, k, h):
+    """Lie bracket [f, k](s) = Dk f - Df k, by central differences."""
+    return lambda s: _jacobian(k, s, h) @ f(s) - _jacobian(f, s, h) @ k(s)
+
+
+def lie_bracket_ranks(model: PassiveModel, state, g: StageGeometry = GEOMETRY,
+                      rtol: float = 1e-6) -> list[int]:
+    """Ranks of G1 = {g1, g2}, G2 = G1 + {g3}, G3 = G2 + {g4, g5} (Eq. 15-17).
+
+    Lengths are scaled by D_y so that the columns are dimensionless before
+    the singular values are compared with ``rtol``.
+    """
+    s0 = np.asarray(state, float)
+    scale = np.array([g.d_y, g.d_y, 1.0, 1.0])
+    h = 1e-4 * scale
+    g1, g2 = vector_fields(model, g)
+    g3 = _bracket(g1, g2, h)
+    g4 = _bracket(g1, g3, h)
+    g5 = _bracket(g2, g3, h)
+    cols = [f(s0) / scale for f in (g1, g2, g3, g4, g5)]
+
+    def rank(vectors):
+        m = np.array(vectors).T
+        sv = np.linalg.svd(m / np.linalg.norm(m, axis=0), compute_uv=False)
+        return int(np.sum(sv > rtol * sv[0]))
+
+    return [rank(cols[:2]), rank(cols[:3]), rank(cols)]
+
+
+def jc(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> float:
+    """Eq. 22: Jc = ydot_O / xdot_O under thetadot = 0, i.e. with
+    u2 = -(K1/K2) u1 (u in the null space of G_theta)."""
+    k1, k2 = model.theta_gains(pose)
+    a, _ = tip_map(pose, g)
+    v = a @ np.array([k2, -k1])
+    return float(v[1] / v[0])
+
+
+def sliding_slope(model: PassiveModel, target: Pose, g: StageGeometry = GEOMETRY) -> float:
+    """Slope a of the sliding line through the target (Eq. 23-24): a = J_d."""
+    return jc(model, target, g)

@@ -1,0 +1,83 @@
+"""Figures of the paper (matplotlib, written as PNG)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_move", "reproduce_fig7"]
+
+
+def plot_move(result, path: Path, title: str = "") -> Path:
+    """Fig. 7-style panels of one move: x-y path with the sliding line, x, y,
+    theta, s1-s3, u1, u2 and the active step against time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = result.samples
+    t = s["t"]
+    target = result.config.target
+    fig, ax = plt.subplots(2, 3, figsize=(15, 8.5))
+    a = ax[0, 0]
+    a.plot(s["x"] * 1e3, s["y"] * 1e3, lw=1.2, label="path of O")
+    span = np.array([s["x"].min(), s["x"].max()]) * 1e3
+    a.plot(span, result.slope * (span - target.x * 1e3) + target.y * 1e3, "k--", lw=0.8,
+           label=f"sliding line, a = {result.slope:.4f}")
+    a.plot(target.x * 1e3, target.y * 1e3, "r*", ms=12, label="target")
+    a.set(xlabel="x_O (mm)", ylabel="y_O (mm)", title="trace of O")
+    a.legend(fontsize=8)
+    a.set_aspect("equal", adjustable="datalim")
+    ax[0, 1].plot(t, s["x"] * 1e3, label="x_O (mm)")
+    ax[0, 1].plot(t, s["y"] * 1e3, label="y_O (mm)")
+    ax[0, 1].plot(t, np.degrees(s["theta"]), label="theta (deg)")
+    ax[0, 1].set(xlabel="t (s)", title="state")
+    ax[0, 1].legend(fontsize=8)
+    ax[0, 2].plot(t, s["u1"] * 1e3, label="u1 (mm/s)")
+    ax[0, 2].plot(t, s["u2"] * 1e3, label="u2 (mm/s)")
+    ax[0, 2].set(xlabel="t (s)", title="inputs")
+    ax[0, 2].legend(fontsize=8)
+    ax[1, 0].plot(t, np.degrees(s["s1"]), label="s1 = e_theta (deg)")
+    ax[1, 0].plot(t, s["s2"] * 1e3, label="s2 (mm)")
+    ax[1, 0].plot(t, s["s3"] * 1e3, label="s3 = e_x (mm)")
+    ax[1, 0].set(xlabel="t (s)", title="sliding surfaces")
+    ax[1, 0].legend(fontsize=8)
+    err = np.abs(np.vstack([(target.x - s["x"]) * 1e6, (target.y - s["y"]) * 1e6,
+                            np.degrees(target.theta - s["theta"]) * 1e3]))
+    for row, lab in zip(err, ("|e_x| (um)", "|e_y| (um)", "|e_theta| (mdeg)")):
+        ax[1, 1].semilogy(t, np.maximum(row, 1e-6), label=lab)
+    ax[1, 1].set(xlabel="t (s)", title="tracking errors")
+    ax[1, 1].legend(fontsize=8)
+    ax[1, 2].step(t, s["step"], where="post")
+    ax[1, 2].set(xlabel="t (s)", ylabel="step", yticks=[1, 2, 3], title="active step")
+    fig.suptitle(title or f"{result.config.plant} plant, {result.config.model} model: {result.reason}")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def reproduce_fig7(out_dir: Path) -> int:
+    """Fig. 7: the paper model on itself (kinematic plant) from home to
+    [1 mm, 2 mm, 1 deg] at 100 Hz; prints the slope a, writes plots and JSON."""
+    from .experiments import load_experiment, trial_config
+    from .loop import run_move
+
+    spec = load_experiment("fig7")
+    result = run_move(trial_config(spec, max_time=120.0))
+    s = result.summary()
+    e = s["error_true"]
+    print(f"slope of the sliding line a = {result.slope:.4f} (Eq. 23 at the target; the paper "
+          f"prints {spec.paper.get('paper_slope', float('nan'))})")
+    print(f"final error [{e[0]:+.4f} um, {e[1]:+.4f} um, {e[2]:+.6f} deg]; {s['reason']}; "
+          f"settled at {s['settle_time_s']:.2f} s")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    png = plot_move(result, out_dir / "fig7.png", "Fig. 7: kinematic simulation, paper model")
+    (out_dir / "fig7.json").write_text(json.dumps(s, indent=2, default=float))
+    print(f"written: {png}, {out_dir / 'fig7.json'}")
+    return 0 if result.converged else 1

@@ -1,0 +1,94 @@
+"""The stage's sensors as the real hardware has them (paper Sec. II and V).
+
+* Two PZT position sensors (SmarAct SLC-2490-S): x_Q and y_P with 1 nm
+  resolution.
+* A fiber-optic distance sensor (Keyence FU-77 on an FS-V31 amplifier) for
+  y_Q^B, read by a 16-bit ADC (Sensoray 626) and converted to distance with a
+  lookup table built from the calibration curve of Fig. 8,
+  y [mm] = p1 exp(p2 v + p3) + p4 with v the amplifier output [V].
+
+With the default +-10 V range one ADC count is 0.305 mV, which near
+y_Q^B = 47.5 mm is dy/dv * LSB = p2 (y - p4) * 0.305 mV = 3.0 um: the
+fiber-optic channel, not the 1 nm PZT sensors, sets the measured pose's
+resolution (``fiber_resolution``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import Tips
+from .params import GEOMETRY, SensorParams, StageGeometry
+
+__all__ = ["Measurement", "Sensors", "SensorRangeError"]
+
+
+class SensorRangeError(RuntimeError):
+    """A reading left the sensor's range (ADC saturated)."""
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One sample of what the real stage's sensors report (SI)."""
+
+    tips: Tips
+    y_qb: float
+    """Fiber-optic distance y_Q^B after ADC and lookup table [m]."""
+    fiber_voltage: float
+    """The ADC reading it came from [V]."""
+
+
+class Sensors:
+    """Sensor models with seeded noise; ``read`` maps ground truth to readings."""
+
+    def __init__(self, params: SensorParams | None = None, seed: int | np.random.SeedSequence = 0,
+                 geometry: StageGeometry = GEOMETRY):
+        self.params = params or SensorParams()
+        self.params.validate()
+        self.rng = np.random.default_rng(seed)
+        p = self.params
+        self.lsb = 2 * p.adc_range / 2**p.adc_bits
+        # Lookup table over the voltages the guide travel can produce (Sec. V:
+        # the table is built from calibration data over the full range).
+        glo, ghi = geometry.guide_travel
+        v_hi, v_lo = self.voltage_of_distance(glo), self.voltage_of_distance(ghi)
+        self._lut_v = np.linspace(v_lo, v_hi, p.lut_points)
+        self._lut_y = np.array([self.distance_of_voltage(v) for v in self._lut_v])
+
+    # Calibration curve (Fig. 8) and its inverse, SI at the interface.
+    def distance_of_voltage(self, v: float) -> float:
+        p1, p2, p3, p4 = self.params.fiber_calibration
+        return (p1 * math.exp(p2 * v + p3) + p4) * 1e-3
+
+    def voltage_of_distance(self, y: float) -> float:
+        p1, p2, p3, p4 = self.params.fiber_calibration
+        return (math.log((y * 1e3 - p4) / p1) - p3) / p2
+
+    def fiber_resolution(self, y: float) -> float:
+        """Distance of one ADC count at y_Q^B = y [m]."""
+        p1, p2, p3, p4 = self.params.fiber_calibration
+        return abs(p2 * (y * 1e3 - p4)) * 1e-3 * self.lsb
+
+    def _quantise(self, x: float, step: float) -> float:
+        return round(x / step) * step if step > 0 else x
+
+    def read(self, tips: Tips, y_qb: float) -> Measurement:
+        """Sample the sensors for true tip positions and true y_Q^B [m]."""
+        p = self.params
+        enc = [self._quantise(x + p.encoder_noise * self.rng.standard_normal(), p.encoder_resolution)
+               for x in (tips.x_q, tips.y_p)]
+        v = self.voltage_of_distance(y_qb) + p.fiber_noise * self.rng.standard_normal()
+        if not -p.adc_range <= v < p.adc_range:
+            raise SensorRangeError(
+                f"fiber-optic voltage {v:.3f} V at y_Q^B = {y_qb * 1e3:.3f} mm is outside the "
+                f"ADC range +-{p.adc_range} V")
+        v = self._quantise(v, self.lsb)
+        if not self._lut_v[0] <= v <= self._lut_v[-1]:
+            raise SensorRangeError(
+                f"fiber-optic voltage {v:.3f} V is outside the lookup table "
+                f"[{self._lut_v[0]:.3f}, {self._lut_v[-1]:.3f}] V")
+        y = float(np.interp(v, self._lut_v, self._lut_y))
+        return Measurement(Tips(enc[0], enc[1]), y, v)

@@ -1,0 +1,232 @@
+"""The dynamic twin: loads ``models/stage.xml`` and steps it at the control rate.
+
+The plant knows nothing of the controller: each control period it takes the
+two commanded tip velocities u1 = xdot_Q, u2 = ydot_P [m/s] as servo
+set-point rates, steps the physics, and exposes the ground truth. All
+physical quantities are SI.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .geometry import Pose, Tips
+from .params import TwinParams
+
+__all__ = ["Twin", "ModelError", "SimulationError", "DEFAULT_MODEL_PATH", "TruthSample"]
+
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "stage.xml"
+if not DEFAULT_MODEL_PATH.exists():  # installed as a wheel: model shipped as package data
+    DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "models" / "stage.xml"
+
+PAPER_TO_MJ_X = -1.0
+"""x_B of the paper is -x of the MuJoCo stage frame (mirrored {B})."""
+
+LOOP_RESIDUAL_LIMIT = 1e-6
+"""A loop that opens by more than 1 um is a failed run [m]."""
+
+
+class ModelError(RuntimeError):
+    """The MJCF file is missing or malformed."""
+
+
+class SimulationError(RuntimeError):
+    """MuJoCo warned, or the physics left what it can be trusted with."""
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    """Ground truth of the twin at one instant (SI)."""
+
+    pose: Pose
+    tips: Tips
+    y_qb: float
+    """Carriage position y_Q^B on its guide [m] (what the fiber-optic sensor sees)."""
+    x_pb: float
+    loop_residual: float
+    """Largest opening of the two loop closures [m]."""
+    servo_error: tuple[float, float]
+    """PZT set-point minus position [m]."""
+
+
+def _load_model(path: Path) -> mujoco.MjModel:
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"model file {path} does not exist")
+    try:
+        ET.parse(path)
+    except ET.ParseError as exc:
+        raise ModelError(f"model file {path} is not valid XML: {exc}") from None
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
+        raise ModelError(f"model file {path} is not a valid MJCF model: {first}") from None
+
+
+class Twin:
+    """MuJoCo twin of the stage with parameters applied from ``TwinParams``."""
+
+    def __init__(self, params: TwinParams | None = None, model_path: Path | str | None = None):
+        self.params = (params or TwinParams()).validate()
+        self.model = _load_model(Path(model_path) if model_path else DEFAULT_MODEL_PATH)
+        self._ids()
+        self._apply_params()
+        self.data = mujoco.MjData(self.model)
+        self.reset()
+
+    # -- set-up ---------------------------------------------------------
+    def _ids(self) -> None:
+        m = self.model
+        name = mujoco.mj_name2id
+        obj = mujoco.mjtObj
+        try:
+            self._q = {j: m.jnt_qposadr[name(m, obj.mjOBJ_JOINT, j)] for j in (
+                "stage_x", "stage_y", "stage_yaw", "guide_p", "guide_q", "pzt1_x", "pzt2_y")}
+            self._v = {j: m.jnt_dofadr[name(m, obj.mjOBJ_JOINT, j)] for j in (
+                "stage_x", "stage_y", "stage_yaw", "guide_p", "guide_q", "hinge_p", "hinge_q",
+                "pzt1_x", "pzt2_y")}
+            self._sites = [(name(m, obj.mjOBJ_SITE, a), name(m, obj.mjOBJ_SITE, b)) for a, b in (
+                ("tip_q", "carriage_q_hinge"), ("tip_p", "carriage_p_hinge"))]
+            self._patch = name(m, obj.mjOBJ_GEOM, "friction_patch")
+            self._act = [name(m, obj.mjOBJ_ACTUATOR, a) for a in ("pzt1", "pzt2")]
+            self._stage_body = name(m, obj.mjOBJ_BODY, "stage")
+            self._sliders = [name(m, obj.mjOBJ_BODY, b) for b in ("pzt1", "pzt2")]
+            self._home = name(m, obj.mjOBJ_KEY, "home")
+        except (KeyError, ValueError, IndexError):
+            raise ModelError("model lacks a joint, site, geom, body, actuator or the 'home' key "
+                             "that stage-twin needs (see models/README.md)") from None
+        ids = [self._patch, self._stage_body, self._home, *self._act, *self._sliders,
+               *(i for pair in self._sites for i in pair)]
+        if min(ids) < 0:
+            raise ModelError("model lacks a named element that stage-twin needs (see models/README.md)")
+
+    def _apply_params(self) -> None:
+        m, p = self.model, self.params
+        g, f, s = p.geometry, p.friction, p.servo
+        m.opt.timestep = p.timestep
+        for i in range(m.neq):
+            m.eq_solref[i] = (2 * p.timestep, 1.0)
+        # Stage mass and inertia about its CoM (Sec. IV-D); CoM in MuJoCo frame.
+        b = self._stage_body
+        m.body_mass[b] = g.mass
+        m.body_ipos[b][:2] = (PAPER_TO_MJ_X * g.com_body[0], g.com_body[1])
+        m.body_inertia[b] = (g.inertia_c / 2, g.inertia_c / 2, g.inertia_c)
+        # Stage-base friction patch at the CoM.
+        m.geom_pos[self._patch][:2] = m.body_ipos[b][:2]
+        if f.model == "none":
+            m.geom_condim[self._patch] = 1
+            m.geom_friction[self._patch] = (0.0, 0.0, 0.0)
+        else:
+            m.geom_condim[self._patch] = 4
+            m.geom_friction[self._patch] = (f.stage_base_mu, f.torsional_mu, 0.0)
+        # Dry friction as stiff as the loops, so that it sticks instead of
+        # acting as viscous damping, and cannot stretch a loop closure.
+        for j, value in (("guide_p", f.guide_force), ("guide_q", f.guide_force),
+                         ("hinge_p", f.hinge_torque), ("hinge_q", f.hinge_torque)):
+            m.dof_frictionloss[self._v[j]] = value
+            m.dof_solref[self._v[j]] = (2 * p.timestep, 1.0)
+        # PZT servos.
+        lo, hi = g.pzt_range
+        for a, body in zip(self._act, self._sliders):
+            m.body_mass[body] = s.slider_mass
+            m.actuator_gainprm[a][0] = s.kp
+            m.actuator_biasprm[a][:3] = (0.0, -s.kp, -s.kv)
+            m.actuator_ctrlrange[a] = (-s.max_speed, s.max_speed)
+            m.actuator_actrange[a] = (lo, hi)
+        mujoco.mj_setConst(m, mujoco.MjData(m))
+
+    # -- state ----------------------------------------------------------
+    def reset(self) -> None:
+        """Back to the 'home' keyframe, at rest, and let the stage settle on
+        the base (the patch contact takes the weight) with the PZTs held."""
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self._home)
+        mujoco.mj_forward(self.model, self.data)
+        self.time = 0.0
+        self._settle()
+
+    def _settle(self, duration: float = 0.05) -> None:
+        self.data.ctrl[:] = 0.0
+        mujoco.mj_step(self.model, self.data, nstep=int(round(duration / self.params.timestep)))
+        self._check()
+        self.data.time = 0.0
+
+    def set_pose(self, pose: Pose) -> None:
+        """Place the twin at ``pose`` at rest, PZT set-points at the matching tips."""
+        from .geometry import guide_positions, tips_from_pose
+
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self._home)
+        tips = tips_from_pose(pose, self.params.geometry)
+        x_pb, y_qb = guide_positions(pose, self.params.geometry)
+        q, d = self._q, self.data
+        d.qpos[q["stage_x"]], d.qpos[q["stage_y"]], d.qpos[q["stage_yaw"]] = pose.x, pose.y, pose.theta
+        d.qpos[q["guide_p"]] = x_pb - 0.0475
+        d.qpos[q["guide_q"]] = y_qb - 0.0475
+        d.qpos[q["pzt1_x"]], d.qpos[q["pzt2_y"]] = tips.x_q, tips.y_p
+        for j in ("hinge_p", "hinge_q"):
+            d.qpos[self.model.jnt_qposadr[mujoco.mj_name2id(
+                self.model, mujoco.mjtObj.mjOBJ_JOINT, j)]] = pose.theta
+        d.act[:] = (tips.x_q, tips.y_p)
+        mujoco.mj_forward(self.model, self.data)
+        self._settle()
+
+    def step(self, u: np.ndarray | tuple[float, float]) -> None:
+        """Hold the tip velocities u = [u1, u2] [m/s] for one control period."""
+        u = np.asarray(u, float)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            raise SimulationError(f"tip velocity command {u!r} is not two finite numbers")
+        self.data.ctrl[:] = u
+        mujoco.mj_step(self.model, self.data, nstep=self.params.substeps)
+        self._check()
+
+    def _check(self) -> None:
+        warn = self.data.warning
+        for i in range(len(warn)):
+            if warn[i].number > 0:
+                raise SimulationError(
+                    f"MuJoCo warning {mujoco.mjtWarning(i).name} at t = {self.data.time:.4f} s")
+        res = self.loop_residual()
+        if not res < LOOP_RESIDUAL_LIMIT:
+            raise SimulationError(
+                f"loop closure opened by {res * 1e9:.1f} nm at t = {self.data.time:.4f} s "
+                f"(limit {LOOP_RESIDUAL_LIMIT * 1e9:.0f} nm)")
+
+    # -- read-outs ------------------------------------------------------
+    @property
+    def sim_time(self) -> float:
+        return float(self.data.time)
+
+    def loop_residual(self) -> float:
+        """Largest gap of the loop closures [m] (hinge point to carriage)."""
+        x = self.data.site_xpos
+        return max(float(np.linalg.norm(x[a] - x[b])) for a, b in self._sites)
+
+    def pose(self) -> Pose:
+        q, d = self._q, self.data.qpos
+        return Pose(float(d[q["stage_x"]]), float(d[q["stage_y"]]), float(d[q["stage_yaw"]]))
+
+    def pose_rate(self) -> np.ndarray:
+        v, d = self._v, self.data.qvel
+        return np.array([d[v["stage_x"]], d[v["stage_y"]], d[v["stage_yaw"]]])
+
+    def truth(self) -> TruthSample:
+        q, d = self._q, self.data
+        return TruthSample(
+            pose=self.pose(),
+            tips=Tips(float(d.qpos[q["pzt1_x"]]), float(d.qpos[q["pzt2_y"]])),
+            y_qb=0.0475 + float(d.qpos[q["guide_q"]]),
+            x_pb=0.0475 + float(d.qpos[q["guide_p"]]),
+            loop_residual=self.loop_residual(),
+            servo_error=(float(d.act[0] - d.qpos[q["pzt1_x"]]), float(d.act[1] - d.qpos[q["pzt2_y"]])),
+        )
+
+    def points_world(self) -> dict[str, np.ndarray]:
+        """Tip sites and body origins in world coordinates [m], for display."""
+        m, d = self.model, self.data
+        sid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)
+        return {n: d.site_xpos[sid(n)].copy() for n in ("tip_p", "tip_q", "sample")}

@@ -1,0 +1,39 @@
+"""The command line: bad input is one line and exit code 2; --json has the keys."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from stage_twin.cli import main
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["move", "--target", "1e9", "0", "0"], "stroke"),
+    (["move", "--target", "0", "0", "40"], "angular range"),
+    (["move", "--target", "nan", "0", "0"], "finite"),
+    (["experiment", "exp1", "--trials", "0"], ">= 1"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys):
+    with pytest.raises(SystemExit) as exc:
+        rc = main(argv)
+        raise SystemExit(rc)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_python_m_entry_point_reports_usage():
+    out = subprocess.run([sys.executable, "-m", "stage_twin", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "reproduce" in out.stdout
+
+
+def test_move_json_has_the_documented_keys(capsys):
+    rc = main(["move", "--target", "-20", "20", "0", "--json", "--max-time", "10"])
+    obj = json.loads(capsys.readouterr().out)
+    for key in ("target", "true", "measured", "converged", "settle_time_s", "sim_time_s"):
+        assert key in obj
+    assert obj["target"] == pytest.approx([-20, 20, 0])
+    assert rc == (0 if obj["converged"] else 1)
+    assert obj["sim_time_s"] <= 10.02
