@@ -70,9 +70,9 @@ class Tolerances:
     sliding line far from the target). Only leaving the wide fallback band
     hands control back; the gap between the bands is the hysteresis."""
 
-    theta: float = math.radians(1e-5)
+    theta: float = math.radians(1e-3)
     """Step 1 ends when |s1| < theta [rad]."""
-    line: float = 5e-9
+    line: float = 0.1e-6
     """Step 2 ends when |s2| < line [m]."""
     theta_fallback: float = math.radians(0.05)
     """Steps 2-3 fall back to step 1 when |s1| exceeds this [rad]."""

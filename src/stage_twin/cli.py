@@ -27,6 +27,13 @@ class UsageError(Exception):
     """Bad input: printed as one line, exit code 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit code 2), like every other input error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def _finite(text: str) -> float:
     try:
         v = float(text)
@@ -54,7 +61,7 @@ def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="stage-twin",
         description="MuJoCo digital twin of the Park & Desai (2016) underactuated XY-theta stage.")
     sub = parser.add_subparsers(dest="command", required=True)

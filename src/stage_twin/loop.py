@@ -55,9 +55,11 @@ class MoveConfig:
     start_jitter: tuple[float, float] = (0.0, 0.0)
     """Seeded disturbance of the start pose: std of x, y [m] and of theta [rad]."""
     settle_band: tuple[float, float] = (0.1e-6, math.radians(1e-3))
-    """A move has settled when |e_x|, |e_y| < band[0] and |e_theta| < band[1] (measured)."""
+    """A move has settled when the measured |e_x|, |e_y| < band[0] and
+    |e_theta| < band[1], each averaged over the last ``hold_time`` (the
+    sensor noise is averaged out; the band is on the mean)."""
     hold_time: float = 1.0
-    """Time the measured error must stay in the band before the move ends [s]."""
+    """Averaging window of the settle test, and how long it must hold [s]."""
     max_time: float = 60.0
     """Give up after this much simulated time [s]."""
     divergence: float = math.radians(5.0)
@@ -93,7 +95,8 @@ class MoveResult:
     reason: str
     """"settled", or why the move stopped without settling."""
     settle_time: float
-    """Time from which the measured error stayed in the settle band [s] (nan if never)."""
+    """Start of the window from which the averaged measured error stayed in
+    the settle band [s] (nan if never)."""
     sim_time: float
     wall_time: float
     slope: float
@@ -206,6 +209,9 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
     target = config.target.as_array()
     n_ticks = int(round(config.max_time / params.control_period))
     meas_pose = np.full(3, math.nan)
+    errs: list[np.ndarray] = []
+    window = max(1, int(round(config.hold_time / params.control_period)))
+    band = config.settle_band
     try:
         plant.set_pose(start)
         e_theta0 = abs(target[2] - start.theta)
@@ -228,13 +234,15 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
                 cols[k].append(float(v))
             if recorder is not None:
                 recorder.tick(sample, plant)
-            in_band = (abs(err[0]) < config.settle_band[0] and abs(err[1]) < config.settle_band[0]
-                       and abs(err[2]) < config.settle_band[1])
+            errs.append(err)
+            mean_err = np.mean(errs[-window:], axis=0)
+            in_band = (len(errs) >= window and abs(mean_err[0]) < band[0]
+                       and abs(mean_err[1]) < band[0] and abs(mean_err[2]) < band[1])
             if not in_band:
                 settle_since = math.nan
             elif math.isnan(settle_since):
-                settle_since = t
-            if not math.isnan(settle_since) and t - settle_since >= config.hold_time:
+                settle_since = t - config.hold_time
+            if in_band and t - settle_since >= 2 * config.hold_time:
                 reason, converged = "settled", True
                 break
             if abs(err[2]) > e_theta0 + config.divergence:
@@ -249,6 +257,8 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
     except (SimulationError, SensorRangeError, ValueError) as exc:
         reason = f"stopped: {exc}"
     final_true = plant.pose().as_array()
+    if errs:  # the measured pose, averaged like the settle test
+        meas_pose = target - np.mean(errs[-window:], axis=0)
     result = MoveResult(
         config=config, seed=seed, converged=converged, reason=reason,
         settle_time=settle_since, sim_time=float(plant.sim_time),

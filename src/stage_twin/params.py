@@ -181,9 +181,13 @@ class SensorParams:
     """ADC resolution (paper Sec. V: Sensoray 626, 16 bit)."""
     adc_range: float = 10.0
     """ADC input range +-[V] (Sensoray 626 data sheet: +-10 V or +-5 V)."""
-    fiber_noise: float = 0.1e-3
-    """Fiber-optic amplifier output noise, std [V] (chosen: a third of an
-    ADC count of the +-10 V range)."""
+    fiber_noise: float = 0.3e-3
+    """Fiber-optic amplifier output noise, std [V] (chosen: about one ADC
+    count of the +-10 V range, typical of an analog amplifier output)."""
+    fiber_oversampling: int = 64
+    """ADC samples averaged per control tick (chosen: the Sensoray 626 samples
+    at up to 15 kHz, so 64 samples fit in a 10 ms tick; with about one count
+    of noise as dither this refines the 3 um count to about 0.4 um)."""
     lut_points: int = 4096
     """Entries of the voltage-to-distance lookup table (paper Sec. V)."""
 
@@ -194,6 +198,7 @@ class SensorParams:
         _check("sensors.adc_range", self.adc_range, 0.0, 100.0, lo_open=True)
         _check("sensors.fiber_noise", self.fiber_noise, 0.0, 1.0)
         _check("sensors.lut_points", self.lut_points, 2, 1_000_000)
+        _check("sensors.fiber_oversampling", self.fiber_oversampling, 1, 100_000)
         for i, p in enumerate(self.fiber_calibration):
             _check(f"sensors.fiber_calibration[{i}]", p)
 
@@ -203,7 +208,8 @@ class SensorParams:
     def ideal(self) -> "SensorParams":
         """No noise, no quantisation: the observer sees the true geometry."""
         return dataclasses.replace(self, encoder_noise=0.0, fiber_noise=0.0,
-                                   encoder_resolution=0.0, adc_bits=32)
+                                   encoder_resolution=0.0, adc_bits=32, adc_range=100.0,
+                                   fiber_oversampling=1)
 
 
 @dataclass(frozen=True)

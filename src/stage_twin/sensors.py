@@ -10,7 +10,8 @@
 With the default +-10 V range one ADC count is 0.305 mV, which near
 y_Q^B = 47.5 mm is dy/dv * LSB = p2 (y - p4) * 0.305 mV = 3.0 um: the
 fiber-optic channel, not the 1 nm PZT sensors, sets the measured pose's
-resolution (``fiber_resolution``).
+resolution (``fiber_resolution``). Each control tick averages
+``fiber_oversampling`` ADC samples; the amplifier noise dithers them.
 """
 
 from __future__ import annotations
@@ -80,12 +81,13 @@ class Sensors:
         p = self.params
         enc = [self._quantise(x + p.encoder_noise * self.rng.standard_normal(), p.encoder_resolution)
                for x in (tips.x_q, tips.y_p)]
-        v = self.voltage_of_distance(y_qb) + p.fiber_noise * self.rng.standard_normal()
-        if not -p.adc_range <= v < p.adc_range:
+        v = self.voltage_of_distance(y_qb) + p.fiber_noise * self.rng.standard_normal(
+            p.fiber_oversampling)
+        if not (np.all(v >= -p.adc_range) and np.all(v < p.adc_range)):
             raise SensorRangeError(
-                f"fiber-optic voltage {v:.3f} V at y_Q^B = {y_qb * 1e3:.3f} mm is outside the "
-                f"ADC range +-{p.adc_range} V")
-        v = self._quantise(v, self.lsb)
+                f"fiber-optic voltage {float(v.max()):.3f} V at y_Q^B = {y_qb * 1e3:.3f} mm is "
+                f"outside the ADC range +-{p.adc_range} V")
+        v = float(np.mean(np.round(v / self.lsb) * self.lsb))
         if not self._lut_v[0] <= v <= self._lut_v[-1]:
             raise SensorRangeError(
                 f"fiber-optic voltage {v:.3f} V is outside the lookup table "

@@ -1,0 +1,116 @@
+"""The sliding-mode controller: Lyapunov signs, Fig. 7, Exp 1-3 behaviour on the twin."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from controllers import SlidingModeController
+from stage_twin.experiments import load_experiment, trial_config
+from stage_twin.geometry import Pose, check_reachable
+from stage_twin.kinematics import PaperModel, PhysicalModel, pose_rate
+from stage_twin.loop import MoveConfig, run_move
+from stage_twin.params import FrictionParams, ServoParams, TwinParams
+
+POSES = [Pose(x * 1e-3, y * 1e-3, math.radians(th))
+         for x in (-5, 0, 5) for y in (-5, 0, 5) for th in (-8, 0, 8)]
+
+
+@pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=lambda m: m.name)
+@pytest.mark.parametrize("step", [1, 2, 3])
+def test_each_reaching_law_decreases_its_lyapunov_function(model, step):
+    """V = s^2/2 decreases under the model the controller is given (Eq. 21, 26, 28)."""
+    rng = np.random.default_rng(step)
+    ctl = SlidingModeController(model, max_speed=1.0)
+    for pose in POSES:
+        target = Pose(pose.x + rng.uniform(-2e-3, 2e-3), pose.y + rng.uniform(-2e-3, 2e-3),
+                      pose.theta + math.radians(rng.uniform(-1, 1)))
+        ctl.reset(target)
+        s = ctl.surfaces(pose)
+        u = ctl.command(pose, step, *s)
+        h = 1e-4  # s of a small explicit step under the model
+        after = ctl.surfaces(Pose(*(pose.as_array() + h * pose_rate(model, pose, u))))
+        k = step - 1
+        assert abs(after[k]) < abs(s[k]), (step, pose, s, after)
+        if step == 2:  # thetadot = 0 but for the orientation hold k_rot sgn(s1) in u2
+            k_rot = 0.001e-3 + 120e-3 * abs(s[0])
+            assert pose_rate(model, pose, u)[2] == pytest.approx(
+                abs(model.theta_gains(pose)[1]) * k_rot * np.sign(s[0]), rel=1e-9, abs=1e-15)
+
+
+def test_fig7_slope_and_paper_value():
+    """Eq. 23 at [1 mm, 2 mm, 1 deg] gives a = -0.7279 with the paper's model; the
+    paper prints -0.7414 "from the contour plot" (Sec. IV-D): 0.0135 apart, so the
+    two agree to one decimal only. Eq. 23 does not depend on the mass."""
+    spec = load_experiment("fig7")
+    ctl = SlidingModeController(PaperModel())
+    ctl.reset(spec.target)
+    assert ctl.slope == pytest.approx(-0.72793, abs=1e-5)
+    assert abs(ctl.slope - spec.paper["paper_slope"]) < 0.02
+
+
+@pytest.fixture(scope="module")
+def fig7_result():
+    return run_move(trial_config(load_experiment("fig7"), max_time=120.0))
+
+
+def test_fig7_kinematic_run_reaches_the_target_in_x_and_stays_near(fig7_result):
+    """Fig. 7 with the paper's model on itself: x converges to nanometres, y and
+    theta stop where the two corrections that share u2 in step 3 (k_rot sgn(s1)
+    and k_sld sgn(s2), Eq. 27) balance: measured 0.39 um and 0.0019 deg."""
+    r = fig7_result
+    err = r.config.target.as_array() - r.final_true
+    assert abs(err[0]) < 10e-9
+    assert abs(err[1]) < 0.5e-6
+    assert abs(math.degrees(err[2])) < 0.003
+    assert set(np.unique(r.samples["step"])) == {1, 2, 3}
+    speeds = np.abs(np.vstack([r.samples["u1"], r.samples["u2"]]))
+    assert speeds.max() <= ServoParams().max_speed + 1e-12
+
+
+@pytest.mark.xfail(strict=True, reason="known weakness: step-3 corrections of s1 and s2 share u2 "
+                   "and balance at 0.39 um / 0.0019 deg (see docs/controller.md)")
+def test_fig7_converges_within_10_nm_and_1e_4_deg(fig7_result):
+    err = fig7_result.config.target.as_array() - fig7_result.final_true
+    assert abs(err[0]) < 10e-9 and abs(err[1]) < 10e-9 and abs(math.degrees(err[2])) < 1e-4
+
+
+@pytest.mark.parametrize("target_um_deg", [(-100, 100, 0), (50, -80, 0), (-300, 200, 0)])
+def test_translations_converge_on_the_twin_by_ground_truth(target_um_deg):
+    """Exp 1 and other theta = 0 targets (mixed signs) on the twin, default friction
+    and sensors: within 0.5 um and 0.02 deg of the target by ground truth."""
+    r = run_move(MoveConfig(target=Pose.from_user(*target_um_deg), max_time=40.0,
+                            start_jitter=(0.5e-6, math.radians(5e-4))), seed=3)
+    assert r.converged, r.reason
+    err = r.config.target.as_array() - r.final_true
+    assert abs(err[0]) < 0.5e-6 and abs(err[1]) < 0.5e-6
+    assert abs(math.degrees(err[2])) < 0.02
+
+
+def test_paper_model_on_the_twin_turns_the_wrong_way_and_is_stopped():
+    """Eq. 13 as printed has the opposite thetadot sign to the twin at home: step 1
+    runs away; the loop detects the divergence and stops the move."""
+    r = run_move(MoveConfig(target=Pose.from_user(100, 100, 10), model="paper", max_time=20.0))
+    assert not r.converged
+    assert r.reason.startswith("diverged")
+    assert r.sim_time < 2.0
+
+
+@pytest.mark.parametrize("change", [
+    {"friction": FrictionParams(stage_base_mu=1.5)},
+    {"servo": ServoParams(kp=1e3)},
+], ids=["friction", "servo_lag"])
+def test_failure_is_reported_not_a_hang_or_crash(change):
+    config = MoveConfig(target=Pose.from_user(-100, 100, 0), max_time=5.0,
+                        twin=dataclasses.replace(TwinParams(), **change))
+    r = run_move(config)
+    assert isinstance(r.reason, str) and r.reason
+    assert r.converged == (r.reason == "settled")
+    assert r.sim_time <= 5.02
+
+
+def test_targets_outside_the_workspace_are_refused_before_anything_moves():
+    for bad in [(40000, 0, 0), (0, 0, 29), (-30000, 30000, 10)]:
+        with pytest.raises(ValueError):
+            check_reachable(Pose.from_user(*bad))
