@@ -35,9 +35,9 @@
     <material name="carriage" rgba="0.85 0.55 0.15 1"/>
     <material name="pzt" rgba="0.20 0.35 0.70 1"/>
     <material name="hinge" rgba="0.85 0.15 0.15 1"/>
-    <material name="glass" rgba="0.93 0.96 1.00 1"/>
-    <material name="tissue" rgba="0.80 0.35 0.45 1"/>
-    <material name="fiducial" rgba="0.02 0.02 0.02 1"/>
+    <material name="glass" rgba="0.93 0.96 1.00 1" specular="0" shininess="0"/>
+    <material name="tissue" rgba="0.80 0.35 0.45 1" specular="0" shininess="0"/>
+    <material name="fiducial" rgba="0.02 0.02 0.02 1" specular="0" shininess="0"/>
   </asset>
 
   <default>
@@ -54,8 +54,12 @@
 
   <worldbody>
     <light name="top" pos="0 0 0.4" dir="0 0 -1" directional="true"/>
-    <!-- Simulated microscope: looks straight down at the home position of O. -->
-    <camera name="microscope" pos="0 0 0.05" xyaxes="1 0 0 0 1 0" fovy="1.72"/>
+    <!-- Simulated microscope: looks straight down at the home position of O,
+         h = 50 mm above the sample plane (z = 8.25 mm, the top of the tissue
+         core and fiducials). Field of view 2 h tan(fovy/2) = 2.401 mm square,
+         i.e. 5.00 um per pixel at 480 x 480 (stage_twin.microscope). Image
+         columns run along +x_W, image rows along -y_W. -->
+    <camera name="microscope" pos="0 0 0.05825" xyaxes="1 0 0 0 1 0" fovy="2.75"/>
     <camera name="overview" pos="-0.02 -0.22 0.22" xyaxes="1 0 0 0 0.7 0.7" fovy="45"/>
 
     <!-- Base plate, fixed to the microscope; its top face is z = 0. -->
@@ -82,18 +86,21 @@
             material="rail"/>
       <geom name="rail_y" class="visual" type="box" size="0.003 0.0425 0.002" pos="0 0.04175 0.006"
             material="rail"/>
-      <!-- Glass slide and the 600 um tissue core at O (paper Sec. V), with
-           fiducial marks for the simulated microscope. -->
-      <geom name="glass_slide" class="visual" type="box" size="0.0015 0.0015 0.0001" pos="0 0 0.0041"
+      <!-- Glass slide (10 mm square, resting on the rails where they cross at
+           O) and the 600 um tissue core at O (paper Sec. V), with three dark
+           fiducial marks (radius 40 um, asymmetric layout so that each can be
+           told apart) for the simulated microscope. Tops of core and marks:
+           the sample plane z = 8.25 mm. -->
+      <geom name="glass_slide" class="visual" type="box" size="0.005 0.005 0.0001" pos="0 0 0.0081"
             material="glass"/>
-      <geom name="tissue_core" class="visual" type="cylinder" size="0.0003 0.00002" pos="0 0 0.00422"
+      <geom name="tissue_core" class="visual" type="cylinder" size="0.0003 0.000025" pos="0 0 0.008225"
             material="tissue"/>
-      <site name="sample" pos="0 0 0.00424" size="0.00002"/>
-      <geom name="fiducial_a" class="visual" type="cylinder" size="0.00004 0.00001" pos="0.0005 0 0.00422"
+      <site name="sample" pos="0 0 0.00825" size="0.00002"/>
+      <geom name="fiducial_a" class="visual" type="cylinder" size="0.00004 0.000025" pos="0.0005 0 0.008225"
             material="fiducial"/>
-      <geom name="fiducial_b" class="visual" type="cylinder" size="0.00004 0.00001" pos="0 0.0005 0.00422"
+      <geom name="fiducial_b" class="visual" type="cylinder" size="0.00004 0.000025" pos="0 0.0005 0.008225"
             material="fiducial"/>
-      <geom name="fiducial_c" class="visual" type="cylinder" size="0.00004 0.00001" pos="-0.0005 -0.00035 0.00422"
+      <geom name="fiducial_c" class="visual" type="cylinder" size="0.00004 0.000025" pos="-0.0005 -0.00035 0.008225"
             material="fiducial"/>
       <!-- Stage-base friction patch: one contact at the CoM carries the weight;
            elliptic cone with sliding mu and torsional mu*spin radius (runtime). -->
@@ -102,13 +109,13 @@
 
       <!-- Carriage on the x_B guide: joint value = x_P^B - 47.5 mm. -->
       <body name="carriage_p" pos="-0.0475 0 0.006">
-        <joint name="guide_p" type="slide" axis="-1 0 0" range="-0.02842 0.01691" frictionloss="0.02"/>
+        <joint name="guide_p" type="slide" axis="-1 0 0" range="-0.02842 0.01691" frictionloss="0.01"/>
         <geom class="visual" type="box" size="0.005 0.004 0.002" material="carriage" mass="0.008"/>
         <site name="carriage_p_hinge" pos="0 0 0" size="0.001"/>
       </body>
       <!-- Carriage on the y_B guide: joint value = y_Q^B - 47.5 mm. -->
       <body name="carriage_q" pos="0 0.0475 0.006">
-        <joint name="guide_q" type="slide" axis="0 1 0" range="-0.02842 0.01691" frictionloss="0.02"/>
+        <joint name="guide_q" type="slide" axis="0 1 0" range="-0.02842 0.01691" frictionloss="0.01"/>
         <geom class="visual" type="box" size="0.004 0.005 0.002" material="carriage" mass="0.008"/>
         <site name="carriage_q_hinge" pos="0 0 0" size="0.001"/>
       </body>
@@ -121,7 +128,7 @@
       <!-- Passive hinge at Q; the z slide floats with the stage (no load). -->
       <body name="hinge_q" gravcomp="1">
         <joint name="hinge_q_z" type="slide" axis="0 0 1"/>
-        <joint name="hinge_q" type="hinge" axis="0 0 1" frictionloss="1e-4"/>
+        <joint name="hinge_q" type="hinge" axis="0 0 1" frictionloss="1e-5"/>
         <geom class="visual" type="cylinder" size="0.002 0.003" material="hinge" mass="0.003"/>
         <site name="tip_q" pos="0 0 0" size="0.001"/>
       </body>
@@ -133,7 +140,7 @@
       <geom class="visual" type="box" size="0.006 0.012 0.003" pos="-0.012 0 0" material="pzt" mass="0.05"/>
       <body name="hinge_p" gravcomp="1">
         <joint name="hinge_p_z" type="slide" axis="0 0 1"/>
-        <joint name="hinge_p" type="hinge" axis="0 0 1" frictionloss="1e-4"/>
+        <joint name="hinge_p" type="hinge" axis="0 0 1" frictionloss="1e-5"/>
         <geom class="visual" type="cylinder" size="0.002 0.003" material="hinge" mass="0.003"/>
         <site name="tip_p" pos="0 0 0" size="0.001"/>
       </body>

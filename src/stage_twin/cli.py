@@ -89,6 +89,10 @@ def _build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", type=Path, default=Path("runs"))
     _add_model(rp)
     rp.add_argument("--max-time", type=_finite, default=120.0)
+
+    mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
+    mm.add_argument("--out", type=Path, default=Path("runs") / "mismatch",
+                    help="directory for mismatch.csv and mismatch.md")
     return parser
 
 
@@ -163,10 +167,21 @@ def _cmd_reproduce(args) -> int:
     return 0 if all(s["converged"] == s["trials"] for s in summaries) else 1
 
 
+def _cmd_mismatch(args) -> int:
+    from .mismatch import format_text, mismatch_table, write_report
+
+    rows = mismatch_table()
+    print(format_text(rows))
+    csv_path, md_path = write_report(rows, args.out)
+    print(f"\nwritten: {csv_path}, {md_path}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
-    handlers = {"move": _cmd_move, "experiment": _cmd_experiment, "reproduce": _cmd_reproduce}
+    handlers = {"move": _cmd_move, "experiment": _cmd_experiment, "reproduce": _cmd_reproduce,
+                "mismatch": _cmd_mismatch}
     try:
         return handlers[args.command](args)
     except (ParameterError, ModelError, UsageError) as exc:

@@ -81,7 +81,7 @@ class StageGeometry:
         With the PZTs held at home the tips P and Q are fixed, PQ = 67.18 mm,
         and theta + alpha = 45 deg. The hand-rotation limit +-28.5 deg is
         where a carriage meets the end of its guide, so the travel is
-        [PQ sin(45 - 28.5 deg), PQ cos(45 - 28.5 deg)] = [19.08, 64.42] mm:
+        [PQ sin(45 - 28.5 deg), PQ cos(45 - 28.5 deg)] = [19.08, 64.41] mm:
         45.3 mm of an 85 mm rail, i.e. a carriage about 40 mm long."""
         pq = _home_tip_distance()
         a = math.pi / 4 - self.hand_rotation_limit

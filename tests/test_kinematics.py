@@ -1,0 +1,165 @@
+"""Kinematic models: Eq. 10 against Eq. 6, the physical model's defining
+properties, H > 0, the Lie bracket ranks and the sliding slope."""
+
+import math
+
+import numpy as np
+import pytest
+
+from stage_twin.geometry import Pose, alpha_of_pose, cross2, points_of_pose
+from stage_twin.kinematics import (PaperModel, PhysicalModel, _bracket, jc, lie_bracket_ranks,
+                                   make_model, paper_eq6_theta_rate, pose_rate, sliding_slope,
+                                   state_rate, tip_map, vector_fields)
+from stage_twin.params import GEOMETRY as G
+
+from test_geometry import POSES
+
+DEG = math.pi / 180
+DIRS = [(math.cos(a), math.sin(a)) for a in np.radians([0, 45, 90, 135, 180, 270, 17])]
+
+
+@pytest.mark.parametrize("pose", POSES[::2])
+def test_eq10_closed_form_equals_direct_solution_of_eq6(pose):
+    model = PaperModel()
+    for u in DIRS:
+        closed = pose_rate(model, pose, u)[2]
+        direct = paper_eq6_theta_rate(pose, u)
+        scale = np.linalg.norm(model.theta_gains(pose))
+        assert abs(closed - direct) <= 1e-12 * scale
+
+
+@pytest.mark.parametrize("pose", POSES)
+def test_h_positive_across_workspace(pose):
+    h, k1, k2 = PaperModel().h_k1_k2(pose)
+    assert h > 0
+    assert np.isfinite([k1, k2]).all()
+
+
+def _kinetic_energy(pose, u, w):
+    """Stage kinetic energy for tip velocities u and thetadot w (Eq. 5 for v_O)."""
+    a, b = tip_map(pose)
+    v_o = a @ u + b * w
+    c_rel = points_of_pose(pose)["C"] - [pose.x, pose.y]
+    v_c = v_o + w * np.array([-c_rel[1], c_rel[0]])
+    return 0.5 * G.mass * v_c @ v_c + 0.5 * G.inertia_c * w * w
+
+
+@pytest.mark.parametrize("pose", POSES[::3])
+def test_physical_model_is_zero_momentum_about_t_and_least_kinetic_energy(pose):
+    model = PhysicalModel()
+    pts = points_of_pose(pose)
+    for u in DIRS:
+        u = np.asarray(u)
+        xd, yd, w = pose_rate(model, pose, u)
+        c_rel = pts["C"] - [pose.x, pose.y]
+        v_c = np.array([xd, yd]) + w * np.array([-c_rel[1], c_rel[0]])
+        l_t = G.inertia_c * w + G.mass * cross2(pts["C"] - pts["T"], v_c)
+        assert abs(l_t) <= 1e-12 * G.inertia_c * np.linalg.norm(model.theta_gains(pose))
+        # KE is a parabola in w: its vertex, from three samples, is the model's w.
+        k = [_kinetic_energy(pose, u, w + dw) for dw in (-1.0, 0.0, 1.0)]
+        vertex = w - 0.5 * (k[2] - k[0]) / (k[2] - 2 * k[1] + k[0])
+        assert vertex == pytest.approx(w, abs=1e-9 * np.linalg.norm(model.theta_gains(pose)))
+
+
+def test_physical_rho_defaults_to_radius_of_gyration():
+    rho = math.sqrt(G.inertia_c / G.mass)
+    assert rho == pytest.approx(G.stage_side / math.sqrt(6))  # m = 6 I_C / a^2
+    pose = Pose(1e-3, -2e-3, 3 * DEG)
+    np.testing.assert_allclose(PhysicalModel(rho=rho).theta_gains(pose),
+                               PhysicalModel().theta_gains(pose), rtol=1e-13)
+    # A larger radius (friction radius, rotation costs more) turns less... or at least differently.
+    assert not np.allclose(PhysicalModel(rho=0.3826 * 112e-3).theta_gains(pose),
+                           PhysicalModel().theta_gains(pose), rtol=1e-3)
+
+
+def test_paper_and_physical_have_opposite_sign_at_home():
+    home = Pose(0, 0, 0)
+    for u in DIRS:
+        p, q = PaperModel().theta_gains(home) @ u, PhysicalModel().theta_gains(home) @ u
+        if abs(q) > 1e-3 * np.linalg.norm(PhysicalModel().theta_gains(home)):
+            assert p * q < 0
+            assert -1.2 < p / q < -1.0
+
+
+def test_make_model_names():
+    assert isinstance(make_model("paper"), PaperModel)
+    assert isinstance(make_model("physical"), PhysicalModel)
+    with pytest.raises(ValueError, match="model"):
+        make_model("bogus")
+
+
+STATES = [
+    [0, 0, 0, math.pi / 4],                                 # home, on the manifold
+    [1e-3, 2e-3, 1 * DEG, alpha_of_pose(Pose(1e-3, 2e-3, 1 * DEG))],
+    [-5e-3, 4e-3, -8 * DEG, alpha_of_pose(Pose(-5e-3, 4e-3, -8 * DEG))],
+    [0, 0, 0, math.pi / 4 + 0.1],                           # off the manifold alpha = Eq. 11
+    [3e-3, -3e-3, 5 * DEG, 0.6],
+]
+
+
+@pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=["paper", "physical"])
+@pytest.mark.parametrize("state", STATES)
+def test_lie_bracket_ranks_are_2_3_3(model, state):
+    """The paper claims rank(G3) = 4 (Eq. 17). It cannot: phi(X) = alpha -
+    atan2(Y_O, X_O) has dphi . g1 = dphi . g2 = 0 everywhere (alphadot of
+    Eq. 13 is the time derivative of Eq. 11), so phi is a first integral and
+    dphi annihilates every bracket too. The distribution has rank 3 = the
+    dimension of the configuration space (x_O, y_O, theta): the stage is
+    controllable on the 3-manifold alpha = atan2(Y_O, X_O), and alpha is a
+    redundant state. This holds for both models and off the manifold."""
+    assert lie_bracket_ranks(model, state) == [2, 3, 3]
+
+
+@pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=["paper", "physical"])
+@pytest.mark.parametrize("state", STATES)
+def test_first_integral_annihilates_g1_to_g5(model, state):
+    s = np.asarray(state, float)
+    big_x, big_y = s[0] - G.d_x, G.d_y - s[1]
+    r2 = big_x**2 + big_y**2
+    grad = np.array([big_y / r2, big_x / r2, 0.0, 1.0])  # d/dX of alpha - atan2(Y_O, X_O)
+    scale = np.array([G.d_y, G.d_y, 1.0, 1.0])
+    h = 1e-4 * scale
+    g1, g2 = vector_fields(model)
+    g3 = _bracket(g1, g2, h)
+    fields = [g1, g2, g3, _bracket(g1, g3, h), _bracket(g2, g3, h)]
+    for i, f in enumerate(fields):
+        v = f(s)
+        # Compare with the same vector field's size in dimensionless units.
+        assert abs(grad @ v) <= 1e-6 * np.linalg.norm(v / scale) * (1 + np.linalg.norm(grad * scale)), i
+    # The bracket g3 is not in span{g1, g2}: the rank 3 is real.
+    m = np.array([f(s) / scale for f in fields[:3]]).T
+    sv = np.linalg.svd(m / np.linalg.norm(m, axis=0), compute_uv=False)
+    assert sv[2] > 1e-3
+
+
+def test_state_rate_alpha_dot_is_eq11_derivative():
+    model = PhysicalModel()
+    pose = Pose(2e-3, -1e-3, 4 * DEG)
+    u = np.array([3e-4, -1e-4])
+    rate = state_rate(model, [pose.x, pose.y, pose.theta, alpha_of_pose(pose)], u)
+    h = 1e-3
+    later = Pose(*(pose.as_array() + h * rate[:3]))
+    earlier = Pose(*(pose.as_array() - h * rate[:3]))
+    assert rate[3] == pytest.approx((alpha_of_pose(later) - alpha_of_pose(earlier)) / (2 * h), rel=1e-6)
+
+
+def test_sliding_slope_for_fig6_target():
+    """Paper prints a = -0.7414 for [1 mm, 2 mm, 1 deg], read from a contour
+    plot (Fig. 6); Eq. 22 with the reconstructed Eq. 10 gives -0.7279 (1.8 %
+    off), the physical model -0.6521."""
+    target = Pose(1e-3, 2e-3, 1 * DEG)
+    a_paper = sliding_slope(PaperModel(), target)
+    a_phys = sliding_slope(PhysicalModel(), target)
+    assert a_paper == pytest.approx(-0.7279, abs=5e-4)
+    assert a_phys == pytest.approx(-0.6521, abs=5e-4)
+    assert a_paper == pytest.approx(-0.7414, rel=0.025)
+
+
+@pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=["paper", "physical"])
+def test_jc_is_the_slope_of_motion_with_theta_fixed(model):
+    pose = Pose(-3e-3, 2e-3, -6 * DEG)
+    k1, k2 = model.theta_gains(pose)
+    u = np.array([k2, -k1]) / math.hypot(k1, k2) * 1e-4
+    xd, yd, w = pose_rate(model, pose, u)
+    assert abs(w) < 1e-15
+    assert jc(model, pose) == pytest.approx(yd / xd, rel=1e-12)
