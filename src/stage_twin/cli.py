@@ -8,6 +8,7 @@ so an error in a later trial loses nothing already written.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -60,6 +61,12 @@ def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
                         f"('paper') or the zero-momentum model ('physical'); default {default}")
 
 
+def _add_recording(p: argparse.ArgumentParser) -> None:
+    from .recording import add_recording_args
+
+    add_recording_args(p)  # --save, --connect, --serve, --microscope-hz (stage_twin.recording)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="stage-twin",
@@ -73,6 +80,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_model(mv)
     mv.add_argument("--max-time", type=_finite, default=120.0, help="simulated-time limit [s]")
     mv.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_recording(mv)
 
     ex = sub.add_parser("experiment", help="the paper's Exp 1-3 (Table II) on the twin")
     ex.add_argument("name", choices=EXPERIMENT_NAMES)
@@ -81,6 +89,7 @@ def _build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", type=Path, default=Path("runs"))
     _add_model(ex)
     ex.add_argument("--max-time", type=_finite, default=120.0)
+    _add_recording(ex)
 
     rp = sub.add_parser("reproduce", help="reproduce a table or figure of the paper")
     rp.add_argument("what", choices=("table2", "fig7"))
@@ -89,6 +98,7 @@ def _build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", type=Path, default=Path("runs"))
     _add_model(rp)
     rp.add_argument("--max-time", type=_finite, default=120.0)
+    _add_recording(rp)
 
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument("--out", type=Path, default=Path("runs") / "mismatch",
@@ -113,15 +123,20 @@ def _print_move(result, as_json: bool) -> None:
 def _cmd_move(args) -> int:
     from .loop import MoveConfig, run_move
 
+    from .recording import recorder_from_args
+
     config = MoveConfig(target=Pose.from_user(*args.target), model=args.model,
                         max_time=args.max_time).validate()
-    result = run_move(config, seed=args.seed)
+    rec = recorder_from_args(args, "move")
+    with rec if rec is not None else contextlib.nullcontext():  # closes the recording on error
+        result = run_move(config, seed=args.seed, recorder=rec)
     _print_move(result, args.json)
     return 0 if result.converged else 1
 
 
 def _run_named(name: str, args, out_root: Path) -> dict:
     from .experiments import load_experiment, run_experiment, write_results
+    from .recording import TrialRecorders
 
     spec = load_experiment(name)
     out = out_root / spec.name
@@ -135,8 +150,10 @@ def _run_named(name: str, args, out_root: Path) -> dict:
               f"true error [{e[0]:+.3f} um, {e[1]:+.3f} um, {e[2]:+.5f} deg], "
               f"settled {s['settle_time_s']:.2f} s, {s['wall_time_s']:.1f} s wall", flush=True)
 
-    results = run_experiment(spec, trials=args.trials, seed=args.seed, model=args.model,
-                             max_time=args.max_time, progress=progress)
+    with TrialRecorders(args, spec.name) as recorders:  # one .rrd per trial, closed on error
+        results = run_experiment(spec, trials=args.trials, seed=args.seed, model=args.model,
+                                 max_time=args.max_time, recorder_factory=recorders,
+                                 progress=progress)
     return write_results(out, spec, results)
 
 

@@ -1,0 +1,430 @@
+"""The simulated microscope: offscreen images of the sample and image-based
+measurement of the stage pose (the "I" rows of Table II).
+
+Camera. ``models/stage.xml`` has a camera "microscope" straight above the
+home position of O, looking down (-z), its image x axis along +x_W. It sees
+the 600 um tissue core at O on a glass slide and three dark fiducial marks
+(radius 40 um) at stage-frame positions (0.5, 0), (0, 0.5), (-0.5, -0.35) mm.
+A pinhole camera at height h above the sample plane with vertical field of
+view fovy images that plane at
+
+    metres per pixel  s = 2 h tan(fovy / 2) / height_px
+
+(square pixels; 5.00 um/px for h = 50 mm, fovy = 2.75 deg, 480 px: a
+2.4 mm field). Pixel (col, row) -- numpy ``image[row, col]``, row 0 at the
+top -- looks at the world point
+
+    x_W = x_cam + (col - (width_px - 1) / 2) s
+    y_W = y_cam - (row - (height_px - 1) / 2) s
+
+i.e. image rows run along -y_W (``CameraModel.pixel_to_world`` and
+``world_to_pixel``).
+
+Measurement. ``find_markers`` thresholds the dark fiducials, labels them
+(``skimage.measure.label``) and takes darkness-weighted sub-pixel centroids;
+``measure_pose`` matches the markers of an image to those of a reference
+image taken at a known pose (home by default) and fits a least-squares
+rigid 2D transform (Kabsch), which is the stage displacement: O_W and theta
+in the world frame. A frame where the marks are not all in view (or the fit
+residual is large) gives NaN, not a guess.
+
+Rendering uses ``mujoco.Renderer`` with EGL (``MUJOCO_GL=egl`` unless set
+otherwise), with shadows and sites turned off so that only the sample shows.
+MuJoCo renders in float32 with the near plane at ``visual/map/znear`` times
+the model extent: at h = 50 mm that is ~1e-6 m of depth resolution and well
+under a nanometre of position rounding, far below a 5 um pixel.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import weakref
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .geometry import Pose, body_to_world  # noqa: E402
+
+
+def _ensure_headless_gl() -> None:
+    """If mujoco was imported before MUJOCO_GL was set (e.g. by ``stage_twin.twin``)
+    and there is no display, use EGL anyway: swap in its GL context class."""
+    import sys
+
+    from mujoco.rendering.classic import gl_context
+
+    if (getattr(gl_context, "_MUJOCO_GL", "x") == "" and sys.platform.startswith("linux")
+            and not os.environ.get("DISPLAY") and os.environ.get("MUJOCO_GL", "egl") == "egl"
+            and "OpenGL" not in sys.modules):
+        from mujoco.egl import GLContext
+
+        gl_context.GLContext = GLContext
+        gl_context._MUJOCO_GL = "egl"
+
+__all__ = [
+    "CAMERA_NAME", "DEFAULT_SIZE", "CameraModel", "camera_model", "Microscope", "ImagePose",
+    "find_markers", "fit_rigid", "measure_pose", "image_pose", "measure_result",
+    "stage_point_pixel", "close_all",
+]
+
+CAMERA_NAME = "microscope"
+DEFAULT_SIZE = 480
+"""Image height and width [px]."""
+
+MARKER_PREFIX = "fiducial"
+DARK_THRESHOLD = 0.3
+"""A pixel darker than this (0..1 grey level) belongs to a fiducial mark."""
+MAX_RESIDUAL = 2e-6
+"""RMS residual of the rigid marker fit above which a frame is rejected [m]."""
+
+
+# -- camera model ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole model of the down-looking microscope (SI)."""
+
+    height_px: int
+    width_px: int
+    fovy_deg: float
+    camera_xy: tuple[float, float]
+    """Where the optical axis meets the sample plane, in {W} [m]."""
+    height: float
+    """Camera height h above the sample plane [m]."""
+    yaw: float = 0.0
+    """Angle of the image x axis from x_W [rad] (0 in stage.xml)."""
+
+    @property
+    def m_per_px(self) -> float:
+        """Pixel scale on the sample plane: 2 h tan(fovy/2) / height_px [m/px]."""
+        return 2.0 * self.height * math.tan(math.radians(self.fovy_deg) / 2.0) / self.height_px
+
+    @property
+    def um_per_px(self) -> float:
+        return self.m_per_px * 1e6
+
+    @property
+    def field_of_view(self) -> tuple[float, float]:
+        """(width, height) of the imaged field [m]."""
+        return self.width_px * self.m_per_px, self.height_px * self.m_per_px
+
+    def _centre(self) -> tuple[float, float]:
+        return (self.width_px - 1) / 2.0, (self.height_px - 1) / 2.0
+
+    def world_to_pixel(self, xy_w) -> np.ndarray:
+        """World points (..., 2) [m] on the sample plane -> pixels (..., 2) as (col, row)."""
+        d = np.asarray(xy_w, float) - self.camera_xy
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        u = d[..., 0] * c + d[..., 1] * s
+        v = -d[..., 0] * s + d[..., 1] * c
+        cx, cy = self._centre()
+        return np.stack([cx + u / self.m_per_px, cy - v / self.m_per_px], axis=-1)
+
+    def pixel_to_world(self, colrow) -> np.ndarray:
+        """Pixels (..., 2) as (col, row) -> world points (..., 2) [m] on the sample plane."""
+        p = np.asarray(colrow, float)
+        cx, cy = self._centre()
+        u = (p[..., 0] - cx) * self.m_per_px
+        v = -(p[..., 1] - cy) * self.m_per_px
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return np.stack([self.camera_xy[0] + u * c - v * s,
+                         self.camera_xy[1] + u * s + v * c], axis=-1)
+
+
+def _id(model: mujoco.MjModel, obj, name: str) -> int:
+    i = mujoco.mj_name2id(model, obj, name)
+    if i < 0:
+        raise ValueError(f"model has no {obj.name[6:].lower()} named {name!r}")
+    return i
+
+
+def _home_data(model: mujoco.MjModel) -> mujoco.MjData:
+    data = mujoco.MjData(model)
+    key = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "home")
+    if key >= 0:
+        mujoco.mj_resetDataKeyframe(model, data, key)
+    mujoco.mj_forward(model, data)
+    return data
+
+
+def camera_model(model: mujoco.MjModel, height_px: int = DEFAULT_SIZE,
+                 width_px: int | None = None, camera: str = CAMERA_NAME,
+                 plane_z: float | None = None) -> CameraModel:
+    """The camera model of ``camera`` in ``model`` at the home pose.
+
+    ``plane_z``: height of the imaged plane [m]; default the site "sample"
+    (the top of the tissue core and the marks). The camera must look
+    straight down (its optical axis along -z_W).
+    """
+    width_px = height_px if width_px is None else width_px
+    data = _home_data(model)
+    cid = _id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    xmat = data.cam_xmat[cid].reshape(3, 3)  # columns: camera x, y, z (z points backwards)
+    if xmat[2, 2] < 1.0 - 1e-9:
+        raise ValueError(f"camera {camera!r} does not look straight down (axis {-xmat[:, 2]})")
+    if plane_z is None:
+        plane_z = float(data.site_xpos[_id(model, mujoco.mjtObj.mjOBJ_SITE, "sample")][2])
+    pos = data.cam_xpos[cid]
+    h = float(pos[2] - plane_z)
+    if not h > 0:
+        raise ValueError(f"camera {camera!r} is not above the sample plane (h = {h} m)")
+    return CameraModel(height_px=int(height_px), width_px=int(width_px),
+                       fovy_deg=float(model.cam_fovy[cid]), camera_xy=(float(pos[0]), float(pos[1])),
+                       height=h, yaw=math.atan2(xmat[1, 0], xmat[0, 0]))
+
+
+def stage_point_pixel(camera: CameraModel, pose: Pose, point_b=(0.0, 0.0)) -> np.ndarray:
+    """Pixel (col, row) of a stage point given in the paper's body frame {B}
+    (Eq. 29: [x_W, y_W] = R_B^W [x_B, y_B] + O_W); default the sample at O."""
+    return camera.world_to_pixel(body_to_world(pose, point_b))
+
+
+# -- marker detection and fitting -----------------------------------------------------------
+def _grey(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3:
+        if img.dtype == np.uint8:
+            return img[..., :3].sum(axis=-1, dtype=np.uint16) * (1.0 / 765.0)
+        return img[..., :3].mean(axis=-1, dtype=np.float64)
+    return img * (1.0 / 255.0) if img.dtype == np.uint8 else img.astype(np.float64)
+
+
+def find_markers(image: np.ndarray, marker_radius_px: float | None = None,
+                 threshold: float = DARK_THRESHOLD) -> np.ndarray:
+    """Sub-pixel centroids (N, 2) as (col, row) of the dark round marks in ``image``.
+
+    Dark blobs (grey < ``threshold``) that do not touch the border and, when
+    ``marker_radius_px`` is given, whose area is within a factor 2 of
+    pi r^2; the centroid is weighted by darkness below the local background
+    over the blob grown by 2 px, so anti-aliased edge pixels count too.
+    """
+    from skimage.measure import label, regionprops
+    from scipy.ndimage import binary_dilation
+    from skimage.morphology import disk
+
+    g = _grey(image)
+    h, w = g.shape
+    mask = g < threshold
+    lab = label(mask, connectivity=2)
+    out = []
+    pad = 3
+    for reg in regionprops(lab):
+        r0, c0, r1, c1 = reg.bbox
+        if r0 == 0 or c0 == 0 or r1 == h or c1 == w:
+            continue
+        if marker_radius_px is not None:
+            expected = math.pi * marker_radius_px**2
+            if not expected / 2 <= reg.area <= expected * 2:
+                continue
+        ra, ca = max(r0 - pad, 0), max(c0 - pad, 0)
+        rb, cb = min(r1 + pad, h), min(c1 + pad, w)
+        win = g[ra:rb, ca:cb]
+        blob = lab[ra:rb, ca:cb] == reg.label
+        grown = binary_dilation(blob, structure=disk(2))
+        ring = binary_dilation(grown, structure=disk(1)) & ~grown
+        bg = float(np.median(win[ring])) if ring.any() else float(np.median(g))
+        wts = np.clip(bg - win, 0.0, None) * grown
+        total = wts.sum()
+        if total <= 0:
+            continue
+        rr, cc = np.mgrid[ra:rb, ca:cb]
+        out.append(((wts * cc).sum() / total, (wts * rr).sum() / total))
+    return np.array(out, float).reshape(-1, 2)
+
+
+def fit_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """Least-squares rotation phi and translation t with dst ~ R(phi) src + t
+    (Kabsch, no scaling). Returns (phi [rad], t, RMS residual)."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - cs, dst - cd
+    # 2D Kabsch: phi = atan2(sum cross, sum dot).
+    phi = math.atan2(float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])),
+                     float(np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
+    c, s = math.cos(phi), math.sin(phi)
+    rot = np.array([[c, -s], [s, c]])
+    t = cd - rot @ cs
+    res = float(np.sqrt(np.mean(np.sum((src @ rot.T + t - dst) ** 2, axis=1))))
+    return phi, t, res
+
+
+@dataclass(frozen=True)
+class ImagePose:
+    """Stage pose measured from an image (SI; NaN when the frame was rejected)."""
+
+    x: float
+    y: float
+    theta: float
+    residual: float
+    """RMS residual of the marker fit [m]."""
+    markers: int
+    """Marks found in the image."""
+    reason: str = ""
+    """Why the frame was rejected ("" when valid)."""
+    pixels: Any = field(default=None, compare=False, repr=False)
+    """Centroids (N, 2) as (col, row) of the marks found in the image."""
+
+    @property
+    def valid(self) -> bool:
+        return not self.reason
+
+    def to_user(self) -> list[float]:
+        """[x_um, y_um, theta_deg]."""
+        return [self.x * 1e6, self.y * 1e6, math.degrees(self.theta)]
+
+    def as_pose(self) -> Pose:
+        return Pose(self.x, self.y, self.theta)
+
+
+def _invalid(n: int, reason: str, res: float = math.nan, pixels=None) -> ImagePose:
+    return ImagePose(math.nan, math.nan, math.nan, res, n, reason, pixels)
+
+
+def measure_pose(reference: np.ndarray, image: np.ndarray, camera: CameraModel,
+                 reference_pose: Pose = Pose(0.0, 0.0, 0.0),
+                 marker_radius_px: float | None = None,
+                 max_residual: float = MAX_RESIDUAL) -> ImagePose:
+    """Stage pose (O_W, theta) from ``image``, given a ``reference`` image (or
+    its marker centroids, an (N, 2) array) taken at ``reference_pose``."""
+    ref_px = (np.asarray(reference, float) if np.asarray(reference).ndim == 2
+              and np.asarray(reference).shape[1] == 2 else find_markers(reference, marker_radius_px))
+    cur_px = find_markers(image, marker_radius_px)
+    n = len(cur_px)
+    if len(ref_px) < 2:
+        return _invalid(n, f"reference image shows {len(ref_px)} marks (need >= 2)", pixels=cur_px)
+    if n != len(ref_px):
+        return _invalid(n, f"{n} of {len(ref_px)} marks in view", pixels=cur_px)
+    ref_w, cur_w = camera.pixel_to_world(ref_px), camera.pixel_to_world(cur_px)
+    best = None
+    for perm in itertools.permutations(range(n)):
+        fit = fit_rigid(ref_w, cur_w[list(perm)])
+        if best is None or fit[2] < best[2]:
+            best = fit
+    phi, t, res = best
+    if not res <= max_residual:
+        return _invalid(n, f"marker fit residual {res * 1e6:.2f} um > {max_residual * 1e6:.2f} um", res, cur_px)
+    c, s = math.cos(phi), math.sin(phi)
+    o = t + np.array([[c, -s], [s, c]]) @ [reference_pose.x, reference_pose.y]
+    theta = math.remainder(reference_pose.theta + phi, 2 * math.pi)
+    return ImagePose(float(o[0]), float(o[1]), theta, res, n, "", cur_px)
+
+
+# -- the microscope -------------------------------------------------------------------------
+class Microscope:
+    """One offscreen renderer on a model's "microscope" camera, with the
+    reference image at the home pose (rendered once, lazily).
+
+    Use as a context manager or call ``close()``; cheap to reuse: create one
+    per model and call ``render``/``measure`` as often as needed.
+    """
+
+    def __init__(self, model: mujoco.MjModel, height_px: int = DEFAULT_SIZE,
+                 width_px: int | None = None, camera: str = CAMERA_NAME):
+        width_px = height_px if width_px is None else width_px
+        self.model = model
+        self.camera_name = camera
+        self.camera = camera_model(model, height_px, width_px, camera)
+        radii = [float(model.geom_size[i][0]) for i in range(model.ngeom)
+                 if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or "").startswith(MARKER_PREFIX)]
+        self.marker_radius_px = (float(np.mean(radii)) / self.camera.m_per_px) if radii else None
+        self.n_markers = len(radii)
+        _ensure_headless_gl()
+        self._renderer: mujoco.Renderer | None = mujoco.Renderer(model, height_px, width_px)
+        self._option = mujoco.MjvOption()
+        self._option.sitegroup[:] = 0
+        self._reference: np.ndarray | None = None
+        self._reference_image: np.ndarray | None = None
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        """RGB image (height_px, width_px, 3) uint8 of the current state of ``data``."""
+        if self._renderer is None:
+            raise RuntimeError("microscope is closed")
+        r = self._renderer
+        r.update_scene(data, camera=self.camera_name, scene_option=self._option)
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        return r.render().copy()
+
+    @property
+    def reference_image(self) -> np.ndarray:
+        """The image at the home pose (keyframe "home")."""
+        if self._reference_image is None:
+            self._reference_image = self.render(_home_data(self.model))
+            self._reference = find_markers(self._reference_image, self.marker_radius_px)
+        return self._reference_image
+
+    @property
+    def reference_markers(self) -> np.ndarray:
+        self.reference_image  # noqa: B018 (renders it once)
+        return self._reference
+
+    def measure_image(self, image: np.ndarray) -> ImagePose:
+        """Stage pose from an image, relative to the home reference."""
+        return measure_pose(self.reference_markers, image, self.camera,
+                            marker_radius_px=self.marker_radius_px)
+
+    def measure(self, data: mujoco.MjData) -> tuple[ImagePose, np.ndarray]:
+        """Render ``data`` and measure it: (pose, image)."""
+        img = self.render(data)
+        return self.measure_image(img), img
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> "Microscope":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+_by_twin: "weakref.WeakKeyDictionary[Any, Microscope]" = weakref.WeakKeyDictionary()
+_shared: dict[str, Any] = {}
+
+
+def microscope_for(twin: Any, height_px: int = DEFAULT_SIZE) -> Microscope:
+    """The cached Microscope of a Twin (one renderer per Twin and image size;
+    closed when the Twin is garbage collected or by ``close_all``)."""
+    scope = _by_twin.get(twin)
+    if scope is None or scope._renderer is None or scope.camera.height_px != height_px:
+        if scope is not None:
+            scope.close()
+        scope = Microscope(twin.model, height_px)
+        _by_twin[twin] = scope
+        weakref.finalize(twin, scope.close)
+    return scope
+
+
+def image_pose(twin: Any, height_px: int = DEFAULT_SIZE) -> tuple[float, float, float]:
+    """(x_um, y_um, theta_deg) of O measured from a microscope image of the
+    current state of ``twin`` against the home reference (NaN if the marks
+    are not all in view)."""
+    return tuple(microscope_for(twin, height_px).measure(twin.data)[0].to_user())
+
+
+def measure_result(result: Any, height_px: int = DEFAULT_SIZE) -> tuple[float, float, float]:
+    """Image measurement (x_um, y_um, theta_deg) of the final true pose of a
+    ``MoveResult``: places a (cached) Twin there with ``Twin.set_pose`` and
+    measures it, for the "I" row of Table II."""
+    from .twin import Twin
+
+    twin = _shared.get("twin")
+    if twin is None:
+        twin = _shared["twin"] = Twin()
+    twin.set_pose(Pose(*map(float, result.final_true)))
+    return image_pose(twin, height_px)
+
+
+def close_all() -> None:
+    """Close every cached renderer."""
+    for scope in list(_by_twin.values()):
+        scope.close()
+    _by_twin.clear()
+    _shared.clear()

@@ -1,0 +1,140 @@
+"""The simulated microscope: pixel scale, image axes, accuracy of the image measurement."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from stage_twin.geometry import Pose, body_to_world
+from stage_twin.microscope import (Microscope, camera_model, find_markers, fit_rigid, image_pose,
+                                   measure_result, microscope_for, stage_point_pixel)
+from stage_twin.twin import Twin
+
+PAPER_TARGETS = [(-100.0, 100.0, 0.0), (100.0, 100.0, 10.0), (100.0, 100.0, -10.0)]
+
+
+@pytest.fixture(scope="module")
+def twin():
+    return Twin()
+
+
+@pytest.fixture(scope="module")
+def scope(twin):
+    return microscope_for(twin)
+
+
+def test_pixel_scale_from_the_camera_model(twin, scope):
+    m = twin.model
+    cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "microscope")
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "sample")
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    h = d.cam_xpos[cid][2] - d.site_xpos[sid][2]
+    expected = 2 * h * math.tan(math.radians(m.cam_fovy[cid]) / 2) / 480
+    cam = scope.camera
+    assert cam.m_per_px == pytest.approx(expected, rel=1e-12)
+    assert cam.um_per_px == pytest.approx(5.0, abs=0.01)  # h = 50 mm, fovy = 2.75 deg
+    # The image agrees: the marks at (0.5, 0) and (0, 0.5) mm are 100 px from the centre.
+    ref = scope.reference_markers
+    centre = np.array([239.5, 239.5])
+    dist_um = np.linalg.norm(ref - centre, axis=1) * cam.um_per_px
+    assert sorted(dist_um)[:2] == pytest.approx([500.0, 500.0], abs=1.0)
+    # The field of view keeps marks and core in view for a few hundred um and +-10 deg.
+    assert min(cam.field_of_view) > 2 * (0.61e-3 + 0.3e-3 * math.sqrt(2))
+    # pixel <-> world round trip
+    pts = np.array([[1e-4, -2e-4], [-3e-4, 5e-4]])
+    np.testing.assert_allclose(cam.pixel_to_world(cam.world_to_pixel(pts)), pts, atol=1e-15)
+
+
+def test_image_axes_sign_convention(twin, scope):
+    """+x moves the marks right (columns up), +y moves them up (rows down),
+    +theta turns them counter-clockwise on screen."""
+    twin.set_pose(Pose(0.0, 0.0, 0.0))
+    ref = find_markers(scope.render(twin.data), scope.marker_radius_px)
+    twin.set_pose(Pose.from_user(50.0, 0.0, 0.0))
+    moved = find_markers(scope.render(twin.data), scope.marker_radius_px)
+    d = np.sort(moved, axis=0) - np.sort(ref, axis=0)
+    np.testing.assert_allclose(d[:, 0], 50.0 / scope.camera.um_per_px, atol=0.1)
+    np.testing.assert_allclose(d[:, 1], 0.0, atol=0.1)
+    twin.set_pose(Pose.from_user(0.0, 50.0, 0.0))
+    up = find_markers(scope.render(twin.data), scope.marker_radius_px)
+    np.testing.assert_allclose(np.sort(up, axis=0)[:, 1] - np.sort(ref, axis=0)[:, 1],
+                               -50.0 / scope.camera.um_per_px, atol=0.1)
+    # mark a at (+0.5 mm, 0) goes up on screen (row decreases) for theta > 0
+    twin.set_pose(Pose.from_user(0.0, 0.0, 5.0))
+    turned = find_markers(scope.render(twin.data), scope.marker_radius_px)
+    a_ref = ref[np.argmax(ref[:, 0])]
+    a_new = turned[np.argmax(turned[:, 0])]
+    assert a_new[1] < a_ref[1] - 5
+    x, y, th = image_pose(twin)
+    assert th == pytest.approx(5.0, abs=0.05) and abs(x) < 1 and abs(y) < 1
+    twin.set_pose(Pose.from_user(40.0, 0.0, 0.0))
+    x, y, th = image_pose(twin)
+    assert x == pytest.approx(40.0, abs=0.5) and abs(y) < 0.5 and abs(th) < 0.01
+
+
+def test_home_measures_zero(twin):
+    twin.set_pose(Pose(0.0, 0.0, 0.0))
+    x, y, th = image_pose(twin)
+    assert abs(x) < 0.05 and abs(y) < 0.05 and abs(th) < 1e-3
+
+
+@pytest.mark.parametrize("target", PAPER_TARGETS)
+def test_accuracy_on_the_paper_targets(twin, target):
+    twin.set_pose(Pose.from_user(*target))
+    truth = twin.pose().to_user()
+    meas = image_pose(twin)
+    err = np.subtract(meas, truth)
+    assert abs(err[0]) < 1.0 and abs(err[1]) < 1.0, err
+    assert abs(err[2]) < 0.05, err
+
+
+def test_sample_point_pixel_tracks_the_core(twin, scope):
+    """Eq. 29 pixel of the sample (O) sits on the centre of the tissue core."""
+    pose = Pose.from_user(100.0, 100.0, 10.0)
+    twin.set_pose(pose)
+    img = scope.render(twin.data).astype(float)
+    col, row = stage_point_pixel(scope.camera, pose)
+    # the tissue core is pink: red >> green; its centroid is the sample point
+    pink = (img[..., 0] - img[..., 1]) > 60
+    rr, cc = np.nonzero(pink)
+    assert cc.mean() == pytest.approx(col, abs=0.3) and rr.mean() == pytest.approx(row, abs=0.3)
+    assert col == pytest.approx(239.5 + 100 / scope.camera.um_per_px, abs=1e-9)
+    assert row == pytest.approx(239.5 - 100 / scope.camera.um_per_px, abs=1e-9)
+    # a point of {B} (mirrored frame): x_B = +0.5 mm is at -x_W at theta = 0
+    np.testing.assert_allclose(stage_point_pixel(scope.camera, Pose(0, 0, 0), (0.5e-3, 0)),
+                               [239.5 - 500 / scope.camera.um_per_px, 239.5], atol=1e-9)
+    np.testing.assert_allclose(body_to_world(Pose(0, 0, 0), (0.5e-3, 0)), [-0.5e-3, 0])
+
+
+def test_out_of_view_is_nan_not_a_guess(twin):
+    twin.set_pose(Pose.from_user(-2000.0, 2000.0, 0.0))
+    assert all(math.isnan(v) for v in image_pose(twin))
+
+
+def test_fit_rigid_recovers_a_transform():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(5, 2))
+    phi, t = 0.3, np.array([0.2, -0.1])
+    c, s = math.cos(phi), math.sin(phi)
+    dst = src @ np.array([[c, -s], [s, c]]).T + t
+    p, tt, res = fit_rigid(src, dst)
+    assert p == pytest.approx(phi) and tt == pytest.approx(t) and res < 1e-12
+
+
+def test_measure_result_and_microscope_lifecycle(twin):
+    class R:
+        final_true = np.array([100e-6, 100e-6, math.radians(-10)])
+
+    meas = measure_result(R())
+    assert np.all(np.abs(np.subtract(meas, [100, 100, -10])) < [1.0, 1.0, 0.05]), meas
+    with Microscope(twin.model, 240) as small:
+        assert small.camera.um_per_px == pytest.approx(10.0, abs=0.02)
+        twin.set_pose(Pose.from_user(-100, 100, 0))
+        m, img = small.measure(twin.data)
+        assert img.shape == (240, 240, 3) and m.valid
+        assert m.to_user()[:2] == pytest.approx([-100, 100], abs=1.0)
+    with pytest.raises(RuntimeError, match="closed"):
+        small.render(twin.data)
+    assert camera_model(twin.model).height == pytest.approx(0.05, abs=1e-6)

@@ -1,0 +1,198 @@
+"""Rerun recordings: read the .rrd back and check it against the run's results."""
+
+import argparse
+import collections
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from stage_twin.geometry import Pose
+from stage_twin.loop import MoveConfig, run_move
+from stage_twin.recording import (RerunRecorder, TrialRecorders, add_recording_args,
+                                  recorder_from_args, recording_path)
+
+pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+
+def read_rrd(path):
+    """{entity: {"tick": [...], "sim_time": [...], "<component>": [...]}} for
+    temporal data and {entity: {component: [...]}} for static data."""
+    temporal = collections.defaultdict(lambda: collections.defaultdict(list))
+    static = collections.defaultdict(lambda: collections.defaultdict(list))
+    reader = RrdReader(path)
+    assert reader.recordings(), "no recording store in the file"
+    for chunk in reader.stream():
+        batch = chunk.to_record_batch()
+        target = static if chunk.is_static else temporal
+        for name, col in zip(batch.schema.names, batch.columns):
+            if name == "rerun.controls.RowId":
+                continue
+            if pa.types.is_duration(col.type):  # sim_time: nanoseconds -> seconds
+                vals = [v / 1e9 for v in col.cast(pa.int64()).to_pylist()]
+            else:
+                vals = col.to_pylist()
+            target[chunk.entity_path][name].extend(vals)
+    return temporal, static, reader
+
+
+def series(temporal, entity):
+    """(ticks, values) of a scalar entity, sorted by tick."""
+    d = temporal[entity]
+    ticks = np.asarray(d["tick"])
+    vals = np.asarray([v[0] for v in d["Scalars:scalars"]], float)
+    order = np.argsort(ticks, kind="stable")
+    return ticks[order], vals[order]
+
+
+def texts(temporal, entity="/run/log"):
+    d = temporal[entity]
+    return [(lv[0], tx[0]) for lv, tx in zip(d["TextLog:level"], d["TextLog:text"])]
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "short.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
+    with RerunRecorder(path, microscope_every=25) as rec:
+        result = run_move(config, seed=3, recorder=rec)
+    return path, result, rec, read_rrd(path)
+
+
+def test_entities_and_blueprint(short_run):
+    path, result, rec, (temporal, static, reader) = short_run
+    assert reader.blueprints(), "the file carries a default blueprint"
+    for e in ("/state/x_um", "/state/y_um", "/state/theta_deg", "/state/alpha_deg",
+              "/target/x_um", "/errors/e_x_um", "/errors/e_y_um", "/errors/e_theta_deg",
+              "/surfaces/s1_deg", "/surfaces/s2_um", "/surfaces/s3_um",
+              "/inputs/u1_um_s", "/inputs/u2_um_s", "/controller/step",
+              "/sensors/x_q/meas_um", "/sensors/x_q/true_um", "/sensors/y_p/meas_um",
+              "/sensors/y_qb/meas_um", "/sensors/y_qb/true_um", "/plant/loop_residual_nm",
+              "/scene/stage", "/scene/tips", "/scene/hinges", "/scene/cor_A", "/scene/T",
+              "/scene/circle_pq", "/microscope/image", "/microscope/sample", "/microscope/x_um",
+              "/run/log", "/run/summary"):
+        assert e in temporal, e
+    for e in ("/run/config", "/scene/base_plate", "/scene/stage/rail_x", "/scene/stage/rail_y",
+              "/scene/stage/tissue_core", "/scene/stage/fiducials", "/state/x_um"):
+        assert e in static, e  # /state/x_um: its SeriesLines styling
+    config = json.loads(static["/run/config"]["TextDocument:text"][0][0].strip("`\njson"))
+    assert config["seed"] == 3
+    assert config["config"]["max_time"] == 3.0
+
+
+def test_scalars_equal_the_run(short_run):
+    path, result, rec, (temporal, static, reader) = short_run
+    s = result.samples
+    n = len(s["t"])
+    for entity, key, scale in (("/state/x_um", "x", 1e6), ("/state/y_um", "y", 1e6),
+                               ("/state/theta_deg", "theta", 180 / math.pi),
+                               ("/inputs/u1_um_s", "u1", 1e6), ("/surfaces/s3_um", "s3", 1e6),
+                               ("/controller/step", "step", 1.0),
+                               ("/sensors/y_qb/meas_um", "y_qb_meas", 1e6)):
+        ticks, vals = series(temporal, entity)
+        assert len(vals) == n, entity
+        np.testing.assert_array_equal(ticks, np.arange(n))
+        np.testing.assert_allclose(vals, s[key] * scale, rtol=1e-12, atol=1e-9, err_msg=entity)
+    _, x = series(temporal, "/state/x_um")
+    assert x[-1] == pytest.approx(s["x"][-1] * 1e6, abs=1e-9)
+    # sim_time timeline matches the run's clock.
+    t = np.asarray(temporal["/state/x_um"]["sim_time"])
+    np.testing.assert_allclose(np.sort(t), s["t"], atol=1e-6)
+    _, ex = series(temporal, "/errors/e_x_um")
+    np.testing.assert_allclose(ex, (result.config.target.x - s["x_meas"]) * 1e6, atol=1e-9)
+
+
+def test_summary_microscope_and_outcome_logged(short_run):
+    path, result, rec, (temporal, static, reader) = short_run
+    summary = json.loads(temporal["/run/summary"]["TextDocument:text"][-1][0].strip("`\njson"))
+    assert summary["converged"] == result.converged and summary["reason"] == result.reason
+    assert summary["true"] == pytest.approx(result.summary()["true"])
+    n = len(result.samples["t"])
+    images = temporal["/microscope/image"]
+    assert len(images["tick"]) == len(range(0, n, 25)) + 1  # every 25 ticks and the final state
+    # Image measurement of the final state agrees with the truth.
+    assert rec.final_image_pose is not None and rec.final_image_pose.valid
+    np.testing.assert_allclose(rec.final_image_pose.to_user()[:2], result.summary()["true"][:2], atol=1.0)
+    levels = dict((tx.split(":")[0], lv) for lv, tx in texts(temporal))
+    if result.converged:
+        assert levels["converged"] == "INFO"
+    else:
+        assert levels["NOT converged"] in ("WARN", "ERROR")
+
+
+def test_failed_run_is_still_complete(tmp_path):
+    """A run that times out at once: WARN with the reason, and the file is complete."""
+    path = tmp_path / "timeout.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.05, hold_time=0.0)
+    with RerunRecorder(path, microscope_every=0) as rec:
+        result = run_move(config, recorder=rec)
+    assert not result.converged
+    temporal, static, _ = read_rrd(path)
+    _, x = series(temporal, "/state/x_um")
+    assert len(x) == len(result.samples["t"])
+    assert ("WARN", f"NOT converged: {result.reason}") in texts(temporal)
+    assert "/microscope/image" not in temporal
+
+
+class _Boom(RerunRecorder):
+    def tick(self, sample, plant):
+        super().tick(sample, plant)
+        if self._tick == 40:
+            raise RuntimeError("sensor cable pulled")
+
+
+def test_exception_midway_closes_the_file_and_logs_it(tmp_path):
+    path = tmp_path / "boom.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
+    with pytest.raises(RuntimeError, match="cable"):
+        with _Boom(path, microscope_every=0, flush_every=1000) as rec:
+            run_move(config, recorder=rec)
+    temporal, static, _ = read_rrd(path)
+    ticks, x = series(temporal, "/state/x_um")  # buffered scalars were flushed on close
+    assert len(x) == 40 and ticks[-1] == 39
+    logs = texts(temporal)
+    assert any(lv == "ERROR" and "sensor cable pulled" in tx for lv, tx in logs)
+    assert rec._closed
+
+
+def test_kinematic_plant_has_no_images(tmp_path):
+    path = tmp_path / "kin.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), plant="kinematic", max_time=0.5, hold_time=0.0)
+    with RerunRecorder(path) as rec:
+        result = run_move(config, recorder=rec)
+    temporal, static, _ = read_rrd(path)
+    assert "/microscope/image" not in temporal and "/scene/hinges" in temporal
+    assert len(series(temporal, "/state/y_um")[1]) == len(result.samples["t"])
+
+
+def test_cli_paths_and_args(tmp_path):
+    assert recording_path(tmp_path / "a.rrd", "move") == tmp_path / "a.rrd"
+    assert recording_path(tmp_path / "a.rrd", "exp1", 2) == tmp_path / "a_trial2.rrd"
+    assert recording_path(tmp_path / "a.rrd", "exp1", 2, several_runs=True) == tmp_path / "a_exp1_trial2.rrd"
+    assert recording_path(tmp_path / "runs", "exp1", 0) == tmp_path / "runs" / "exp1_trial0.rrd"
+    assert recording_path(tmp_path / "runs", "move") == tmp_path / "runs" / "move.rrd"
+    p = argparse.ArgumentParser()
+    add_recording_args(p)
+    assert recorder_from_args(p.parse_args([]), "move") is None
+    args = p.parse_args(["--save", str(tmp_path / "d"), "--microscope-hz", "0"])
+    with TrialRecorders(args, "exp9") as factory:
+        rec = factory(1)
+    assert rec.path == tmp_path / "d" / "exp9_trial1.rrd" and rec.microscope_every == 0 and rec._closed
+    assert (tmp_path / "d" / "exp9_trial1.rrd").is_file()
+
+
+def test_cli_move_save(tmp_path, capsys):
+    from stage_twin.cli import main
+
+    path = tmp_path / "m.rrd"
+    rc = main(["move", "--target", "-20", "20", "0", "--max-time", "1.5", "--json",
+               "--save", str(path), "--microscope-hz", "5"])
+    obj = json.loads(capsys.readouterr().out)
+    assert rc == (0 if obj["converged"] else 1)
+    temporal, static, _ = read_rrd(path)
+    assert len(temporal["/microscope/image"]["tick"]) == 8 + 1  # 5 Hz over 1.5 s, plus the final state
+    assert len(series(temporal, "/state/x_um")[1]) == 151
