@@ -92,10 +92,26 @@ def run_experiment(spec: ExperimentSpec, trials: int | None = None, seed: int = 
     for i, s in enumerate(seeds):
         rec = recorder_factory(i) if recorder_factory else None
         r = run_move(config, seed=s, recorder=rec)
+        if config.plant == "twin":
+            r.image = image_measurement(r.final_true, config.twin)
         results.append(r)
         if progress:
             progress(r)
     return results
+
+
+def image_measurement(final_true: np.ndarray, params: TwinParams) -> list[float]:
+    """The microscope's measurement of a final pose: the twin is placed at the
+    pose, imaged from above and registered against the home image
+    (``stage_twin.microscope``). Returns [x_um, y_um, theta_deg]."""
+    from .microscope import Microscope
+    from .twin import Twin
+
+    twin = Twin(params)
+    twin.set_pose(Pose(*map(float, final_true)))
+    with Microscope(twin.model) as scope:
+        measured, _ = scope.measure(twin.data)
+    return measured.to_user()
 
 
 def versions() -> dict[str, str]:
@@ -126,6 +142,8 @@ def _trial_rows(spec_name: str, results: list[MoveResult]) -> list[dict[str, Any
             **{f"target_{k}": v for k, v in zip(("x_um", "y_um", "theta_deg"), s["target"])},
             **{f"true_{k}": v for k, v in zip(("x_um", "y_um", "theta_deg"), s["true"])},
             **{f"meas_{k}": v for k, v in zip(("x_um", "y_um", "theta_deg"), s["measured"])},
+            **{f"image_{k}": v for k, v in zip(("x_um", "y_um", "theta_deg"),
+                                               s.get("image", [math.nan] * 3))},
         })
     return rows
 
@@ -159,6 +177,7 @@ def write_results(out_dir: Path, spec: ExperimentSpec, results: list[MoveResult]
         "experiment": spec.name, "title": spec.title, "target": spec.target.to_user(),
         "trials": len(results), "converged": sum(r.converged for r in results),
         "measured": _stats(results, "measured"), "true": _stats(results, "true"),
+        **({"image": _stats(results, "image")} if results and results[0].image is not None else {}),
         "paper": spec.paper,
         "config": _jsonable(dataclasses.asdict(results[0].config)) if results else None,
         "versions": versions(), **(extra or {}),

@@ -104,6 +104,9 @@ class MoveResult:
     final_true: np.ndarray
     final_measured: np.ndarray
     samples: dict[str, np.ndarray]
+    image: list[float] | None = None
+    """Final pose measured from the simulated microscope image, [x_um, y_um,
+    theta_deg] (the "I" row of Table II); set by the experiments, None if not measured."""
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary in um and deg."""
@@ -123,6 +126,7 @@ class MoveResult:
             "model": self.config.model,
             "plant": self.config.plant,
             "seed": self.seed,
+            **({"image": self.image} if self.image is not None else {}),
         }
 
 
