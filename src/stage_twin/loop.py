@@ -261,7 +261,7 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
     except (SimulationError, SensorRangeError, ValueError) as exc:
         reason = f"stopped: {exc}"
     final_true = plant.pose().as_array()
-    if errs:  # the measured pose, averaged like the settle test
+    if converged:  # the measured pose, averaged like the settle test (else the last sample)
         meas_pose = target - np.mean(errs[-window:], axis=0)
     result = MoveResult(
         config=config, seed=seed, converged=converged, reason=reason,

@@ -74,6 +74,8 @@ __all__ = ["RerunRecorder", "default_blueprint", "add_recording_args", "recorder
 
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 APP_ID = "stage_twin"
+NETWORK_FLUSH_TIMEOUT = 5.0
+"""Seconds ``close`` waits for a viewer to take the data of a connect/serve recording."""
 MM = 1e3
 UM = 1e6
 _served: dict[str, str] = {}
@@ -199,6 +201,8 @@ class RerunRecorder:
         self.stream.set_log_time_enabled(False)
         bp = default_blueprint(microscope=self._microscope_enabled)
         url = DEFAULT_CONNECT_URL if connect is True else connect
+        self._network = bool(url or serve)
+        self._owns_server = False
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path is not None and url:
@@ -213,6 +217,7 @@ class RerunRecorder:
                 self.stream.connect_grpc(self.url, default_blueprint=bp)
             else:
                 self.url = _served["url"] = self.stream.serve_grpc(default_blueprint=bp)
+                self._owns_server = True
         self.stream.send_recording_name(self.name)
         self._static_scene()
 
@@ -237,8 +242,16 @@ class RerunRecorder:
         finally:
             self._closed = True
         try:
-            self.stream.flush()
-            self.stream.disconnect()
+            # A file is flushed completely; a network sink may have nobody at the other
+            # end (no viewer running), so give up on it after NETWORK_FLUSH_TIMEOUT.
+            try:
+                self.stream.flush(timeout_sec=NETWORK_FLUSH_TIMEOUT if self._network else 1e38)
+            except RuntimeError as exc:  # nobody took the data: say so, do not hang
+                import sys
+
+                print(f"stage-twin: Rerun recording {self.name!r}: {exc}", file=sys.stderr)
+            if not self._owns_server:  # the server lives until the process exits
+                self.stream.disconnect()
         finally:
             if self._scope is not None:
                 self._scope.close()
