@@ -67,6 +67,16 @@ def _add_recording(p: argparse.ArgumentParser) -> None:
     add_recording_args(p)  # --save, --connect, --serve, --microscope-hz (stage_twin.recording)
 
 
+def _add_trial_args(p: argparse.ArgumentParser) -> None:
+    """Flags shared by the commands that run the paper's experiments."""
+    p.add_argument("--trials", type=_positive_int, default=None, help="default: the paper's 5")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("runs"))
+    _add_model(p)
+    p.add_argument("--max-time", type=_finite, default=120.0, help="simulated-time limit [s]")
+    _add_recording(p)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="stage-twin",
@@ -84,21 +94,11 @@ def _build_parser() -> argparse.ArgumentParser:
 
     ex = sub.add_parser("experiment", help="the paper's Exp 1-3 (Table II) on the twin")
     ex.add_argument("name", choices=EXPERIMENT_NAMES)
-    ex.add_argument("--trials", type=_positive_int, default=None, help="default: the paper's 5")
-    ex.add_argument("--seed", type=int, default=0)
-    ex.add_argument("--out", type=Path, default=Path("runs"))
-    _add_model(ex)
-    ex.add_argument("--max-time", type=_finite, default=120.0)
-    _add_recording(ex)
+    _add_trial_args(ex)
 
     rp = sub.add_parser("reproduce", help="reproduce a table or figure of the paper")
     rp.add_argument("what", choices=("table2", "fig7"))
-    rp.add_argument("--trials", type=_positive_int, default=None)
-    rp.add_argument("--seed", type=int, default=0)
-    rp.add_argument("--out", type=Path, default=Path("runs"))
-    _add_model(rp)
-    rp.add_argument("--max-time", type=_finite, default=120.0)
-    _add_recording(rp)
+    _add_trial_args(rp)
 
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument("--out", type=Path, default=Path("runs") / "mismatch",
