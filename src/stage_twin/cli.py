@@ -100,6 +100,16 @@ def _build_parser() -> argparse.ArgumentParser:
     rp.add_argument("what", choices=("table2", "fig7"))
     _add_trial_args(rp)
 
+    sw = sub.add_parser("sweep", help="parameter sweep of a paper experiment, in parallel, resumable")
+    sw.add_argument("name", choices=EXPERIMENT_NAMES)
+    sw.add_argument("--param", action="append", default=[], metavar="GROUP.FIELD=V1,V2,...",
+                    help="e.g. friction.stage_base_mu=0.05,0.15,0.5 (repeat for a grid)")
+    sw.add_argument("--trials", type=_positive_int, default=1, help="trials per grid point")
+    sw.add_argument("--seed", type=int, default=0)
+    sw.add_argument("--workers", type=_positive_int, default=2, help="worker processes")
+    sw.add_argument("--out", type=Path, default=Path("runs") / "sweep")
+    sw.add_argument("--max-time", type=_finite, default=120.0, help="simulated-time limit [s]")
+
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument("--out", type=Path, default=Path("runs") / "mismatch",
                     help="directory for mismatch.csv and mismatch.md")
@@ -184,6 +194,20 @@ def _cmd_reproduce(args) -> int:
     return 0 if all(s["converged"] == s["trials"] for s in summaries) else 1
 
 
+def _cmd_sweep(args) -> int:
+    from .sweep import build_cases, format_rows, load_sweep, parse_param, run_sweep
+
+    grid = dict(parse_param(p) for p in args.param)
+    cases = build_cases(args.name, grid, trials=args.trials, seed=args.seed, max_time=args.max_time)
+    print(f"sweep of {args.name}: {len(cases)} case(s) on {args.workers} worker(s), "
+          f"results in {args.out}/ (resumable)", flush=True)
+    n = run_sweep(cases, args.out, workers=args.workers,
+                  progress=lambda r: print(f"  case {r['case_id']}: {r['reason']}", flush=True))
+    print(f"ran {n} case(s), {len(cases) - n} already on disk")
+    print(format_rows([r for r in load_sweep(args.out) if r["case_id"] < len(cases)], sorted(grid)))
+    return 0
+
+
 def _cmd_mismatch(args) -> int:
     from .mismatch import format_text, mismatch_table, write_report
 
@@ -198,7 +222,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     handlers = {"move": _cmd_move, "experiment": _cmd_experiment, "reproduce": _cmd_reproduce,
-                "mismatch": _cmd_mismatch}
+                "mismatch": _cmd_mismatch, "sweep": _cmd_sweep}
     try:
         return handlers[args.command](args)
     except (ParameterError, ModelError, UsageError) as exc:
