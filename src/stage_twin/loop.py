@@ -11,7 +11,6 @@ model the controller uses, integrated with RK4: the paper's Fig. 7 set-up).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -273,7 +272,3 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
         recorder.finish(result)
     return result
 
-
-def with_twin(config: MoveConfig, **changes: Any) -> MoveConfig:
-    """A copy of ``config`` with fields of its TwinParams replaced."""
-    return dataclasses.replace(config, twin=dataclasses.replace(config.twin, **changes))

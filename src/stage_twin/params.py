@@ -42,10 +42,6 @@ def _check(name: str, value: float, lo: float = -math.inf, hi: float = math.inf,
         raise ParameterError(f"{name} = {value} must be <= {hi}")
 
 
-def _home_tip_distance() -> float:
-    return math.hypot(47.5e-3, 47.5e-3)
-
-
 @dataclass(frozen=True)
 class StageGeometry:
     """Fixed geometry and inertia of the stage (paper, Sec. II-IV)."""
@@ -83,7 +79,7 @@ class StageGeometry:
         where a carriage meets the end of its guide, so the travel is
         [PQ sin(45 - 28.5 deg), PQ cos(45 - 28.5 deg)] = [19.08, 64.41] mm:
         45.3 mm of an 85 mm rail, i.e. a carriage about 40 mm long."""
-        pq = _home_tip_distance()
+        pq = math.hypot(self.d_x, self.d_y)  # P = (D_x, 0), Q = (0, D_y) at home
         a = math.pi / 4 - self.hand_rotation_limit
         return (pq * math.sin(a), pq * math.cos(a))
 

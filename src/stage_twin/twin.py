@@ -27,6 +27,10 @@ if not DEFAULT_MODEL_PATH.exists():  # installed as a wheel: model shipped as pa
 PAPER_TO_MJ_X = -1.0
 """x_B of the paper is -x of the MuJoCo stage frame (mirrored {B})."""
 
+CARRIAGE_HOME = 0.0475
+"""x_P^B = y_Q^B at home [m]: where models/stage.xml places the carriages
+(their guide joints read 0 there)."""
+
 LOOP_RESIDUAL_LIMIT = 1e-6
 """A loop that opens by more than 1 um is a failed run [m]."""
 
@@ -165,8 +169,8 @@ class Twin:
         x_pb, y_qb = guide_positions(pose, self.params.geometry)
         q, d = self._q, self.data
         d.qpos[q["stage_x"]], d.qpos[q["stage_y"]], d.qpos[q["stage_yaw"]] = pose.x, pose.y, pose.theta
-        d.qpos[q["guide_p"]] = x_pb - 0.0475
-        d.qpos[q["guide_q"]] = y_qb - 0.0475
+        d.qpos[q["guide_p"]] = x_pb - CARRIAGE_HOME
+        d.qpos[q["guide_q"]] = y_qb - CARRIAGE_HOME
         d.qpos[q["pzt1_x"]], d.qpos[q["pzt2_y"]] = tips.x_q, tips.y_p
         for j in ("hinge_p", "hinge_q"):
             d.qpos[self.model.jnt_qposadr[mujoco.mj_name2id(
@@ -219,8 +223,8 @@ class Twin:
         return TruthSample(
             pose=self.pose(),
             tips=Tips(float(d.qpos[q["pzt1_x"]]), float(d.qpos[q["pzt2_y"]])),
-            y_qb=0.0475 + float(d.qpos[q["guide_q"]]),
-            x_pb=0.0475 + float(d.qpos[q["guide_p"]]),
+            y_qb=CARRIAGE_HOME + float(d.qpos[q["guide_q"]]),
+            x_pb=CARRIAGE_HOME + float(d.qpos[q["guide_p"]]),
             loop_residual=self.loop_residual(),
             servo_error=(float(d.act[0] - d.qpos[q["pzt1_x"]]), float(d.act[1] - d.qpos[q["pzt2_y"]])),
         )
