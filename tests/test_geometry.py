@@ -174,3 +174,17 @@ def test_guide_travel_from_hand_rotation_limit():
     assert pq * math.cos(math.pi / 4 - th) == pytest.approx(hi, rel=1e-12)
     # 19.08 and 64.41 mm (params.guide_travel's docstring rounds the latter to 64.42).
     assert (lo, hi) == pytest.approx((19.08e-3, 64.41e-3), abs=0.01e-3)
+
+
+def test_workspace_matches_the_papers_32_mm_at_10_deg():
+    """The guide travel [19.08, 64.41] mm derived from the +-28.5 deg hand
+    rotation limit also gives the paper's 32 x 32 mm workspace at +-10 deg
+    (Sec. V), as the largest square centred on home: 31.8 mm. At 0 deg the
+    same guides allow 33.8 mm, less than the 63 x 63 mm the paper calls
+    theoretical (the PZT strokes alone)."""
+    from stage_twin.geometry import centred_workspace
+
+    for deg in (10.0, -10.0):
+        side = centred_workspace(math.radians(deg))
+        assert side == pytest.approx(32e-3, abs=0.5e-3)
+    assert centred_workspace(0.0) == pytest.approx(33.8e-3, abs=0.3e-3)

@@ -46,6 +46,7 @@ __all__ = [
     "observe",
     "points_of_pose",
     "check_reachable",
+    "centred_workspace",
     "cross2",
 ]
 
@@ -182,3 +183,26 @@ def check_reachable(pose: Pose, g: StageGeometry = GEOMETRY, margin: float = 0.0
             raise ParameterError(
                 f"target needs carriage {name} = {v * 1e3:.3f} mm, outside the guide "
                 f"travel [{(glo + margin) * 1e3:.3f}, {(ghi - margin) * 1e3:.3f}] mm")
+
+
+def centred_workspace(theta: float, g: StageGeometry = GEOMETRY, resolution: float = 0.1e-3,
+                      samples: int = 21) -> float:
+    """Side [m] of the largest square of O positions centred on home that
+    ``check_reachable`` accepts at orientation ``theta`` [rad] (Sec. V: the
+    paper prints 32 x 32 mm at +-10 deg, and 63 x 63 mm at 0 deg from the PZT
+    strokes alone). Grown in ``resolution`` steps, checked on a
+    ``samples`` x ``samples`` grid."""
+    def inside(half: float) -> bool:
+        grid = np.linspace(-half, half, samples)
+        try:
+            for x in grid:
+                for y in grid:
+                    check_reachable(Pose(float(x), float(y), theta), g)
+        except ParameterError:
+            return False
+        return True
+
+    half = 0.0
+    while inside(half + resolution):
+        half += resolution
+    return 2 * half
