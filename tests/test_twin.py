@@ -367,3 +367,27 @@ def test_mujoco_warning_raises_simulation_error(tmp_path, monkeypatch):
     twin.data.qpos[twin._q["stage_x"]] = float("nan")
     with pytest.raises(SimulationError, match="MuJoCo warning"):
         twin.step((0.0, 0.0))
+
+
+@pytest.mark.parametrize("theta_deg", [0.0, 8.0, -8.0])
+def test_stage_turned_by_hand_turns_about_T_on_the_circle_of_diameter_PQ(theta_deg):
+    """Fig. 3-4: with the PZTs held and friction off, a torque on the stage
+    turns it about T = P + Q - O, a point of the circle with diameter PQ. (The
+    paper's CoR A is also on that circle but on the bisector of angle SMT; A = T
+    only at theta = 0.)"""
+    twin = Twin(TwinParams(friction=FrictionParams.off()))
+    pose = Pose(1e-3, -2e-3, math.radians(theta_deg))
+    twin.set_pose(pose)
+    body = mujoco.mj_name2id(twin.model, mujoco.mjtObj.mjOBJ_BODY, "stage")
+    twin.data.xfrc_applied[body, 5] = 1e-3  # 1 mN m about z, at the CoM
+    for _ in range(3):
+        twin.step((0.0, 0.0))
+    vx, vy, omega = twin.pose_rate()
+    o = twin.pose()
+    icr = np.array([o.x - vy / omega, o.y + vx / omega])
+    pts = points_of_pose(o)
+    assert omega > 0  # a positive torque turns it counter-clockwise
+    assert np.linalg.norm(icr - pts["T"]) < 5e-6  # measured 0.72 um
+    assert abs(np.linalg.norm(icr - pts["M"]) - float(pts["r"])) < 5e-6
+    if theta_deg != 0.0:
+        assert np.linalg.norm(pts["A"] - pts["T"]) > 1e-3
