@@ -69,6 +69,20 @@ def test_fig7_kinematic_run_reaches_the_target_in_x_and_stays_near(fig7_result):
     assert speeds.max() <= ServoParams().max_speed + 1e-12
 
 
+def test_fig7_step_2_reaches_the_sliding_line_at_the_node(fig7_result):
+    """All thetadot = 0 paths at theta_d meet at the node X* where the CoM is
+    over T (docs/controller.md), so step 2 meets the sliding line through the
+    target there: 0.7 mm from X* = (-8.30, 8.30) mm, 12 mm from where step 1
+    ended (paper Sec. VI: "larger travel distance along with a less intuitive
+    path")."""
+    s = fig7_result.samples
+    k = int(np.flatnonzero((s["step"][:-1] == 2) & (s["step"][1:] == 3))[0]) + 1
+    th = fig7_result.config.target.theta
+    g = fig7_result.config.twin.geometry
+    node = np.array([g.d_x + g.com_body[0] * math.cos(th), g.d_y - g.com_body[1] * math.cos(th)])
+    assert np.hypot(s["x"][k] - node[0], s["y"][k] - node[1]) < 1e-3
+
+
 @pytest.mark.xfail(strict=True, reason="known weakness: step-3 corrections of s1 and s2 share u2 "
                    "and balance at 0.39 um / 0.0019 deg (see docs/controller.md)")
 def test_fig7_converges_within_10_nm_and_1e_4_deg(fig7_result):

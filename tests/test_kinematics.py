@@ -163,3 +163,31 @@ def test_jc_is_the_slope_of_motion_with_theta_fixed(model):
     xd, yd, w = pose_rate(model, pose, u)
     assert abs(w) < 1e-15
     assert jc(model, pose) == pytest.approx(yd / xd, rel=1e-12)
+
+
+def _node(theta):
+    """X*(theta): where the CoM is over T (x_P^B = C_x, y_Q^B = C_y)."""
+    c = math.cos(theta)
+    return np.array([G.d_x + G.com_body[0] * c, G.d_y - G.com_body[1] * c])
+
+
+@pytest.mark.parametrize("deg", [0.0, 1.0, 10.0, -10.0])
+def test_thetadot_zero_paths_fan_out_of_the_node_where_the_com_is_over_T(deg):
+    """Under thetadot = 0 the CoM moves along C - T, so at fixed theta every
+    thetadot = 0 path passes through the node X* (C = T), where G_theta = 0.
+    J_c is constant along each ray from X* (the contours of Fig. 6 are rays);
+    at theta = 0 the motion is along the ray (straight paths, as the paper
+    says), at theta != 0 it is not (the paths curve around the node)."""
+    th = math.radians(deg)
+    node = _node(th)
+    model = PhysicalModel()
+    assert np.allclose(model.theta_gains(Pose(*node, th)), 0.0, atol=1e-9)
+    target = np.array([0.1e-3, 0.1e-3])
+    d = target - node
+    along = [jc(model, Pose(*(node + f * d), th)) for f in (0.3, 0.6, 1.0, 1.5)]
+    assert np.ptp(along) < 1e-9
+    ray_slope = d[1] / d[0]
+    if deg == 0.0:
+        assert along[0] == pytest.approx(ray_slope, abs=1e-9)
+    else:
+        assert abs(along[0] - ray_slope) > 0.02

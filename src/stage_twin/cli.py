@@ -97,7 +97,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_trial_args(ex)
 
     rp = sub.add_parser("reproduce", help="reproduce a table or figure of the paper")
-    rp.add_argument("what", choices=("table2", "fig7"))
+    rp.add_argument("what", choices=("table2", "fig7", "fig6", "fig4"))
     _add_trial_args(rp)
 
     sw = sub.add_parser("sweep", help="parameter sweep of a paper experiment, in parallel, resumable")
@@ -178,10 +178,10 @@ def _cmd_experiment(args) -> int:
 def _cmd_reproduce(args) -> int:
     from .experiments import format_table2
 
-    if args.what == "fig7":
-        from .plots import reproduce_fig7
+    if args.what != "table2":
+        from . import plots
 
-        return reproduce_fig7(args.out / "fig7")
+        return getattr(plots, f"reproduce_{args.what}")(args.out / args.what)
     summaries = []
     for name in EXPERIMENT_NAMES:
         summaries.append(_run_named(name, args, args.out))

@@ -81,3 +81,75 @@ def reproduce_fig7(out_dir: Path) -> int:
     (out_dir / "fig7.json").write_text(json.dumps(s, indent=2, default=float))
     print(f"written: {png}, {out_dir / 'fig7.json'}")
     return 0 if result.converged else 1
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def reproduce_fig6(out_dir: Path, half_span_mm: float = 20.0, n: int = 81) -> int:
+    """Fig. 6: contours of J_c = ydot_O / xdot_O under thetadot = 0 (Eq. 22)
+    over x_O, y_O at theta = 0 and 10 deg, for the paper's and the physical model."""
+    from .geometry import Pose
+    from .kinematics import MODEL_NAMES, jc, make_model
+
+    plt = _pyplot()
+    grid = np.linspace(-half_span_mm, half_span_mm, n)
+    fig, ax = plt.subplots(2, 2, figsize=(11, 10))
+    for i, name in enumerate(MODEL_NAMES):
+        model = make_model(name)
+        for j, deg in enumerate((0.0, 10.0)):
+            z = np.array([[jc(model, Pose(x * 1e-3, y * 1e-3, math.radians(deg))) for x in grid]
+                          for y in grid])
+            a = ax[i, j]
+            cs = a.contour(grid, grid, np.clip(z, -3, 3), levels=np.linspace(-2, 0, 21))
+            a.clabel(cs, fontsize=7)
+            a.set(title=f"{name} model, theta = {deg:g} deg", xlabel="x_O (mm)", ylabel="y_O (mm)")
+            a.set_aspect("equal")
+    fig.suptitle("Fig. 6: J_c under thetadot = 0 (Eq. 22)")
+    fig.tight_layout()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_dir / "fig6.png", dpi=100)
+    plt.close(fig)
+    print(f"written: {out_dir / 'fig6.png'}")
+    return 0
+
+
+def reproduce_fig4(out_dir: Path) -> int:
+    """Fig. 4: the centre of rotation of the stage turned by hand with the PZTs
+    at home, in coordinates centred on M: the circle of diameter PQ, the paper's
+    CoR A (bisector of angle SMT) and T = P + Q - O, the centre about which the
+    twin turns (``tests/test_twin.py``), for theta in [-28.5, 28.5] deg."""
+    from .geometry import Pose, points_of_pose
+    from .params import GEOMETRY as g
+
+    plt = _pyplot()
+    pq = math.hypot(g.d_x, g.d_y)
+    thetas = np.radians(np.linspace(-28.5, 28.5, 115))
+    a_pts, t_pts = [], []
+    for th in thetas:
+        alpha = math.pi / 4 - th  # tips at home: theta + alpha = 45 deg
+        x_pb, y_qb = pq * math.cos(alpha), pq * math.sin(alpha)
+        pose = Pose(g.d_x + x_pb * math.cos(th), x_pb * math.sin(th), th)  # Table I with y_P = 0
+        p = points_of_pose(pose)
+        a_pts.append(p["A"] - p["M"])
+        t_pts.append(p["T"] - p["M"])
+    a_pts, t_pts = np.array(a_pts) * 1e3, np.array(t_pts) * 1e3
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    phi = np.linspace(0, 2 * np.pi, 361)
+    ax.plot(pq / 2 * 1e3 * np.cos(phi), pq / 2 * 1e3 * np.sin(phi), "r:", label="circle of diameter PQ")
+    ax.plot(*a_pts.T, "b-", lw=2, label="A, paper's CoR (bisector of SMT)")
+    ax.plot(*t_pts.T, "g--", lw=2, label="T = P + Q - O (twin, tips locked)")
+    ax.set(xlabel="x - x_M (mm)", ylabel="y - y_M (mm)", title="Fig. 4: CoR, theta in [-28.5, 28.5] deg")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_dir / "fig4.png", dpi=100)
+    plt.close(fig)
+    print(f"written: {out_dir / 'fig4.png'}")
+    return 0
