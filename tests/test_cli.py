@@ -37,3 +37,10 @@ def test_move_json_has_the_documented_keys(capsys):
     assert obj["target"] == pytest.approx([-20, 20, 0])
     assert rc == (0 if obj["converged"] else 1)
     assert obj["sim_time_s"] <= 10.02
+
+
+@pytest.mark.parametrize("fig", ["fig4", "fig6"])
+def test_figure_commands_write_their_png(fig, tmp_path):
+    assert main(["reproduce", fig, "--out", str(tmp_path)]) == 0
+    png = tmp_path / fig / f"{fig}.png"
+    assert png.stat().st_size > 10_000
