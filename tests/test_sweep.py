@@ -56,3 +56,18 @@ def test_sweep_runs_in_parallel_and_resumes(tmp_path):
 def test_sweep_cli_bad_param_exits_2(tmp_path, capsys):
     assert main(["sweep", "exp1", "--param", "servo.kp=-5", "--out", str(tmp_path)]) == 2
     assert "servo.kp" in capsys.readouterr().err
+
+
+def test_sweep_on_a_dask_cluster(tmp_path):
+    """The cluster path: Dask's Client.get_executor() is a concurrent.futures
+    Executor; a LocalCluster of worker processes stands in for a cluster."""
+    distributed = pytest.importorskip("dask.distributed")
+    cases = build_cases("exp1", {"servo.kp": [1e5, 1e6]}, trials=1, seed=0, max_time=2.0)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        assert run_sweep(cases, tmp_path, executor=client.get_executor()) == 2
+    rows = load_sweep(tmp_path)
+    local = tmp_path / "local"
+    run_sweep(cases, local, workers=2)
+    assert [r["error_true_x_um"] for r in rows] == [r["error_true_x_um"] for r in load_sweep(local)]
