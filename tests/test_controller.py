@@ -90,7 +90,8 @@ def test_fig7_converges_within_10_nm_and_1e_4_deg(fig7_result):
     assert abs(err[0]) < 10e-9 and abs(err[1]) < 10e-9 and abs(math.degrees(err[2])) < 1e-4
 
 
-@pytest.mark.parametrize("target_um_deg", [(-100, 100, 0), (50, -80, 0), (-300, 200, 0)])
+@pytest.mark.parametrize("target_um_deg", [(-100, 100, 0), (50, -80, 0), (-300, 200, 0),
+                                           (1000, -500, 0)])
 def test_translations_converge_on_the_twin_by_ground_truth(target_um_deg):
     """Exp 1 and other theta = 0 targets (mixed signs) on the twin, default friction
     and sensors: within 0.5 um and 0.02 deg of the target by ground truth."""
@@ -100,6 +101,14 @@ def test_translations_converge_on_the_twin_by_ground_truth(target_um_deg):
     err = r.config.target.as_array() - r.final_true
     assert abs(err[0]) < 0.5e-6 and abs(err[1]) < 0.5e-6
     assert abs(math.degrees(err[2])) < 0.02
+
+
+@pytest.mark.xfail(strict=True, reason="known weakness: targets that need a rotation end where the "
+                   "step-3 corrections balance, 7.7 um / 0.037 deg off for this one (docs/controller.md)")
+def test_a_target_of_one_degree_converges_on_the_twin():
+    r = run_move(MoveConfig(target=Pose.from_user(100, -50, 1), max_time=40.0), seed=3)
+    err = r.config.target.as_array() - r.final_true
+    assert abs(err[0]) < 0.5e-6 and abs(err[1]) < 0.5e-6 and abs(math.degrees(err[2])) < 0.02
 
 
 def test_paper_model_on_the_twin_turns_the_wrong_way_and_is_stopped():
