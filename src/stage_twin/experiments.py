@@ -93,25 +93,13 @@ def run_experiment(spec: ExperimentSpec, trials: int | None = None, seed: int = 
         rec = recorder_factory(i) if recorder_factory else None
         r = run_move(config, seed=s, recorder=rec)
         if config.plant == "twin":
-            r.image = image_measurement(r.final_true, config.twin)
+            from .microscope import measure_result  # rendering stack only when needed
+
+            r.image = list(measure_result(r))
         results.append(r)
         if progress:
             progress(r)
     return results
-
-
-def image_measurement(final_true: np.ndarray, params: TwinParams) -> list[float]:
-    """The microscope's measurement of a final pose: the twin is placed at the
-    pose, imaged from above and registered against the home image
-    (``stage_twin.microscope``). Returns [x_um, y_um, theta_deg]."""
-    from .microscope import Microscope
-    from .twin import Twin
-
-    twin = Twin(params)
-    twin.set_pose(Pose(*map(float, final_true)))
-    with Microscope(twin.model) as scope:
-        measured, _ = scope.measure(twin.data)
-    return measured.to_user()
 
 
 def versions() -> dict[str, str]:

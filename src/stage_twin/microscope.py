@@ -386,7 +386,8 @@ class Microscope:
 
 
 _by_twin: "weakref.WeakKeyDictionary[Any, Microscope]" = weakref.WeakKeyDictionary()
-_shared: dict[str, Any] = {}
+_shared: dict[Any, Any] = {}
+"""Twins of ``measure_result``, one per TwinParams."""
 
 
 def microscope_for(twin: Any, height_px: int = DEFAULT_SIZE) -> Microscope:
@@ -411,13 +412,17 @@ def image_pose(twin: Any, height_px: int = DEFAULT_SIZE) -> tuple[float, float, 
 
 def measure_result(result: Any, height_px: int = DEFAULT_SIZE) -> tuple[float, float, float]:
     """Image measurement (x_um, y_um, theta_deg) of the final true pose of a
-    ``MoveResult``: places a (cached) Twin there with ``Twin.set_pose`` and
-    measures it, for the "I" row of Table II."""
+    ``MoveResult``: places a Twin with the run's parameters (cached per
+    parameter set) there with ``Twin.set_pose`` and measures it, for the "I"
+    row of Table II."""
+    from .params import TwinParams
     from .twin import Twin
 
-    twin = _shared.get("twin")
+    config = getattr(result, "config", None)
+    params = config.twin if config is not None else TwinParams()
+    twin = _shared.get(params)
     if twin is None:
-        twin = _shared["twin"] = Twin()
+        twin = _shared[params] = Twin(params)
     twin.set_pose(Pose(*map(float, result.final_true)))
     return image_pose(twin, height_px)
 
