@@ -26,7 +26,8 @@ from .loop import MoveConfig, MoveResult, run_move
 from .params import ParameterError, TwinParams
 
 __all__ = ["EXPERIMENTS_DIR", "load_experiment", "ExperimentSpec", "run_experiment",
-           "write_results", "table2_rows", "format_table2", "versions", "trial_config"]
+           "write_results", "table2_rows", "format_table2", "versions", "trial_config",
+           "jsonable"]
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parents[2] / "experiments"
 
@@ -167,18 +168,24 @@ def write_results(out_dir: Path, spec: ExperimentSpec, results: list[MoveResult]
         "measured": _stats(results, "measured"), "true": _stats(results, "true"),
         **({"image": _stats(results, "image")} if results and results[0].image is not None else {}),
         "paper": spec.paper,
-        "config": _jsonable(dataclasses.asdict(results[0].config)) if results else None,
+        "config": jsonable(dataclasses.asdict(results[0].config)) if results else None,
         "versions": versions(), **(extra or {}),
     }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     return summary
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
+    """``obj`` with numpy scalars and arrays as Python numbers and lists, and
+    non-finite floats as strings, so that ``json.dumps`` writes valid JSON."""
     if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer)):
+        obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
         return str(obj)
     return obj

@@ -69,6 +69,8 @@ from typing import Any
 
 import numpy as np
 
+from .experiments import jsonable
+
 __all__ = ["RerunRecorder", "default_blueprint", "add_recording_args", "recorder_from_args",
            "recording_path", "TrialRecorders", "DEFAULT_CONNECT_URL"]
 
@@ -80,20 +82,6 @@ MM = 1e3
 UM = 1e6
 _served: dict[str, str] = {}
 """URL of this process's gRPC server (``serve``), shared by later recorders."""
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, np.integer)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    return obj
 
 
 # -- blueprint --------------------------------------------------------------------------------
@@ -268,7 +256,7 @@ class RerunRecorder:
                                      if self.microscope_hz > 0 else 0)
         doc = {"seed": seed, "units": "SI (m, rad, s)", "config": dataclasses.asdict(config)}
         self.stream.log("run/config", rr.TextDocument(
-            "```json\n" + json.dumps(_jsonable(doc), indent=2) + "\n```", media_type="text/markdown"),
+            "```json\n" + json.dumps(jsonable(doc), indent=2) + "\n```", media_type="text/markdown"),
             static=True)
         self._series_styles()
         self._time(0, 0.0)
@@ -347,7 +335,7 @@ class RerunRecorder:
             if self.final_image_pose is not None:
                 summary["image"] = self.final_image_pose.to_user()
             self.stream.log("run/summary", rr.TextDocument(
-                "```json\n" + json.dumps(_jsonable(summary), indent=2) + "\n```",
+                "```json\n" + json.dumps(jsonable(summary), indent=2) + "\n```",
                 media_type="text/markdown"))
             if result.converged:
                 self._log_text(f"converged: {result.reason} at t = {result.settle_time:.3f} s", "INFO")
