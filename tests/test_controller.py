@@ -137,3 +137,16 @@ def test_targets_outside_the_workspace_are_refused_before_anything_moves():
     for bad in [(40000, 0, 0), (0, 0, 29), (-30000, 30000, 10)]:
         with pytest.raises(ValueError):
             check_reachable(Pose.from_user(*bad))
+
+
+def test_a_carriage_at_its_guide_end_stops_the_move():
+    """Kinematic plant, physical model, Exp 2: step 1 drives carriage Q to the
+    end of its guide (63.9 mm, 0.5 mm short of the 64.41 mm end); the loop
+    stops the move instead of running past the hardware."""
+    twin = TwinParams()
+    config = MoveConfig(target=Pose.from_user(100, 100, 10), plant="kinematic", max_time=30.0,
+                        twin=dataclasses.replace(twin, sensors=twin.sensors.ideal()))
+    r = run_move(config)
+    assert not r.converged
+    assert r.reason.startswith("stopped at a hardware limit: carriage y_Q^B")
+    assert r.samples["y_qb"].max() <= 64.41e-3 - config.limit_margin + 1e-4

@@ -46,6 +46,7 @@ __all__ = [
     "observe",
     "points_of_pose",
     "check_reachable",
+    "limit_violation",
     "centred_workspace",
     "cross2",
 ]
@@ -162,6 +163,23 @@ def points_of_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> dict[str, np.ndar
     }
 
 
+def limit_violation(tips: Tips, x_pb: float, y_qb: float, g: StageGeometry = GEOMETRY,
+                    margin: float = 0.0) -> str | None:
+    """Which hardware limit the tip positions and carriage positions [m]
+    violate (PZT strokes, guide ends), or None. ``margin`` [m] shrinks each range."""
+    lo, hi = g.pzt_range
+    for name, v in (("PZT1 x_Q", tips.x_q), ("PZT2 y_P", tips.y_p)):
+        if not lo + margin <= v <= hi - margin:
+            return (f"{name} = {v * 1e3:.3f} mm, outside the stroke "
+                    f"[{(lo + margin) * 1e3:.3f}, {(hi - margin) * 1e3:.3f}] mm")
+    glo, ghi = g.guide_travel
+    for name, v in (("carriage x_P^B", x_pb), ("carriage y_Q^B", y_qb)):
+        if not glo + margin <= v <= ghi - margin:
+            return (f"{name} = {v * 1e3:.3f} mm, outside the guide travel "
+                    f"[{(glo + margin) * 1e3:.3f}, {(ghi - margin) * 1e3:.3f}] mm")
+    return None
+
+
 def check_reachable(pose: Pose, g: StageGeometry = GEOMETRY, margin: float = 0.0) -> None:
     """Raise ParameterError naming the limit if ``pose`` is outside the
     mechanism's reach: PZT strokes, guide ends, or the angular range."""
@@ -170,19 +188,9 @@ def check_reachable(pose: Pose, g: StageGeometry = GEOMETRY, margin: float = 0.0
         raise ParameterError(
             f"target theta = {math.degrees(pose.theta):.3f} deg is outside the angular "
             f"range +-{math.degrees(lim):.1f} deg")
-    lo, hi = g.pzt_range
-    tips = tips_from_pose(pose, g)
-    for name, v in (("PZT1 x_Q", tips.x_q), ("PZT2 y_P", tips.y_p)):
-        if not lo + margin <= v <= hi - margin:
-            raise ParameterError(
-                f"target needs {name} = {v * 1e3:.3f} mm, outside the stroke "
-                f"[{(lo + margin) * 1e3:.3f}, {(hi - margin) * 1e3:.3f}] mm")
-    glo, ghi = g.guide_travel
-    for name, v in zip(("x_P^B", "y_Q^B"), guide_positions(pose, g)):
-        if not glo + margin <= v <= ghi - margin:
-            raise ParameterError(
-                f"target needs carriage {name} = {v * 1e3:.3f} mm, outside the guide "
-                f"travel [{(glo + margin) * 1e3:.3f}, {(ghi - margin) * 1e3:.3f}] mm")
+    problem = limit_violation(tips_from_pose(pose, g), *guide_positions(pose, g), g, margin)
+    if problem:
+        raise ParameterError(f"target needs {problem}")
 
 
 def centred_workspace(theta: float, g: StageGeometry = GEOMETRY, resolution: float = 0.1e-3,

@@ -20,7 +20,7 @@ import numpy as np
 
 from controllers import Gains, SlidingModeController, Tolerances
 
-from .geometry import Pose, Tips, check_reachable, guide_positions, tips_from_pose
+from .geometry import Pose, check_reachable, guide_positions, limit_violation, tips_from_pose
 from .kinematics import MODEL_NAMES, PassiveModel, make_model, pose_rate
 from .params import ParameterError, TwinParams
 from .sensors import Sensors, SensorRangeError
@@ -172,19 +172,6 @@ class KinematicPlant:
         return TruthSample(pose, tips_from_pose(pose, self.params.geometry), y_qb, x_pb, 0.0, (0.0, 0.0))
 
 
-def _check_limits(truth: TruthSample, config: MoveConfig) -> str | None:
-    g, m = config.twin.geometry, config.limit_margin
-    lo, hi = g.pzt_range
-    for name, v in (("PZT1", truth.tips.x_q), ("PZT2", truth.tips.y_p)):
-        if not lo + m < v < hi - m:
-            return f"{name} reached its stroke end ({v * 1e3:.3f} mm)"
-    glo, ghi = g.guide_travel
-    for name, v in (("carriage P", truth.x_pb), ("carriage Q", truth.y_qb)):
-        if not glo + m < v < ghi - m:
-            return f"{name} reached the end of its guide ({v * 1e3:.3f} mm)"
-    return None
-
-
 def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None) -> MoveResult:
     """Run one closed-loop move and return its result (never raises on a failed move)."""
     config = config.validate()
@@ -252,7 +239,8 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
                 reason = (f"diverged: rotation error grew from {math.degrees(e_theta0):.3f} to "
                           f"{math.degrees(abs(err[2])):.3f} deg")
                 break
-            limit = _check_limits(truth, config)
+            limit = limit_violation(truth.tips, truth.x_pb, truth.y_qb, params.geometry,
+                                    config.limit_margin)
             if limit:
                 reason = f"stopped at a hardware limit: {limit}"
                 break
