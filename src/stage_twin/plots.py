@@ -8,17 +8,23 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_move", "reproduce_fig7"]
+__all__ = ["plot_move", "reproduce_fig7", "reproduce_fig6", "reproduce_fig4"]
 
 
-def plot_move(result, path: Path, title: str = "") -> Path:
-    """Fig. 7-style panels of one move: x-y path with the sliding line, x, y,
-    theta, s1-s3, u1, u2 and the active step against time."""
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_move(result, path: Path, title: str = "") -> Path:
+    """Fig. 7-style panels of one move: x-y path with the sliding line, x, y,
+    theta, s1-s3, u1, u2 and the active step against time."""
+    plt = _pyplot()
     s = result.samples
     t = s["t"]
     target = result.config.target
@@ -81,15 +87,6 @@ def reproduce_fig7(out_dir: Path) -> int:
     (out_dir / "fig7.json").write_text(json.dumps(s, indent=2, default=float))
     print(f"written: {png}, {out_dir / 'fig7.json'}")
     return 0 if result.converged else 1
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def reproduce_fig6(out_dir: Path, half_span_mm: float = 20.0, n: int = 81) -> int:

@@ -15,7 +15,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .geometry import Pose, Tips
+from .geometry import Pose, Tips, guide_positions, tips_from_pose
 from .params import TwinParams
 
 __all__ = ["Twin", "ModelError", "SimulationError", "DEFAULT_MODEL_PATH", "TruthSample"]
@@ -162,8 +162,6 @@ class Twin:
 
     def set_pose(self, pose: Pose) -> None:
         """Place the twin at ``pose`` at rest, PZT set-points at the matching tips."""
-        from .geometry import guide_positions, tips_from_pose
-
         mujoco.mj_resetDataKeyframe(self.model, self.data, self._home)
         tips = tips_from_pose(pose, self.params.geometry)
         x_pb, y_qb = guide_positions(pose, self.params.geometry)
