@@ -13,6 +13,7 @@ from stage_twin.cli import main
 from stage_twin.geometry import (Pose, guide_positions, observe, points_of_pose,
                                  tips_from_pose)
 from stage_twin.kinematics import PaperModel, PhysicalModel, pose_rate
+from stage_twin.mismatch import FRICTION_CASES
 from stage_twin.params import FrictionParams, ParameterError, SensorParams, TwinParams
 from stage_twin.sensors import Sensors
 from stage_twin.twin import DEFAULT_MODEL_PATH, ModelError, SimulationError, Twin
@@ -20,11 +21,7 @@ from stage_twin.twin import DEFAULT_MODEL_PATH, ModelError, SimulationError, Twi
 from test_geometry import POSES
 
 DEG = math.pi / 180
-FRICTIONS = {
-    "off": FrictionParams.off(),
-    "default": FrictionParams(),
-    "patch": dataclasses.replace(FrictionParams(), guide_force=0.0, hinge_torque=0.0),
-}
+FRICTIONS = FRICTION_CASES
 DIRS = [(math.cos(a), math.sin(a)) for a in np.radians([0, 45, 90, 135, 180, 270])]
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -199,8 +200,8 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
     target = config.target.as_array()
     n_ticks = int(round(config.max_time / params.control_period))
     meas_pose = np.full(3, math.nan)
-    errs: list[np.ndarray] = []
     window = max(1, int(round(config.hold_time / params.control_period)))
+    errs: deque[np.ndarray] = deque(maxlen=window)  # the last hold_time of measured errors
     band = config.settle_band
     try:
         plant.set_pose(start)
@@ -225,7 +226,7 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
             if recorder is not None:
                 recorder.tick(sample, plant)
             errs.append(err)
-            mean_err = np.mean(errs[-window:], axis=0)
+            mean_err = np.mean(errs, axis=0)
             in_band = (len(errs) >= window and abs(mean_err[0]) < band[0]
                        and abs(mean_err[1]) < band[0] and abs(mean_err[2]) < band[1])
             if not in_band:
@@ -249,7 +250,7 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
         reason = f"stopped: {exc}"
     final_true = plant.pose().as_array()
     if converged:  # the measured pose, averaged like the settle test (else the last sample)
-        meas_pose = target - np.mean(errs[-window:], axis=0)
+        meas_pose = target - np.mean(errs, axis=0)
     result = MoveResult(
         config=config, seed=seed, converged=converged, reason=reason,
         settle_time=settle_since, sim_time=float(plant.sim_time),

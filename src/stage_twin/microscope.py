@@ -28,7 +28,7 @@ rigid 2D transform (Kabsch), which is the stage displacement: O_W and theta
 in the world frame. A frame where the marks are not all in view (or the fit
 residual is large) gives NaN, not a guess.
 
-Rendering uses ``mujoco.Renderer`` with EGL (``MUJOCO_GL=egl`` unless set
+Rendering uses ``mujoco.Renderer`` with EGL (``stage_twin`` sets ``MUJOCO_GL=egl`` unless set
 otherwise), with shadows and sites turned off so that only the sample shows.
 MuJoCo renders in float32 with the near plane at ``visual/map/znear`` times
 the model extent: at h = 50 mm that is ~1e-6 m of depth resolution and well
@@ -39,33 +39,15 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+from .geometry import Pose, body_to_world
 
-from .geometry import Pose, body_to_world  # noqa: E402
-
-
-def _ensure_headless_gl() -> None:
-    """If mujoco was imported before MUJOCO_GL was set (e.g. by ``stage_twin.twin``)
-    and there is no display, use EGL anyway: swap in its GL context class."""
-    import sys
-
-    from mujoco.rendering.classic import gl_context
-
-    if (getattr(gl_context, "_MUJOCO_GL", "x") == "" and sys.platform.startswith("linux")
-            and not os.environ.get("DISPLAY") and os.environ.get("MUJOCO_GL", "egl") == "egl"
-            and "OpenGL" not in sys.modules):
-        from mujoco.egl import GLContext
-
-        gl_context.GLContext = GLContext
-        gl_context._MUJOCO_GL = "egl"
 
 __all__ = [
     "CAMERA_NAME", "DEFAULT_SIZE", "CameraModel", "camera_model", "Microscope", "ImagePose",
@@ -333,7 +315,6 @@ class Microscope:
                  if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or "").startswith(MARKER_PREFIX)]
         self.marker_radius_px = (float(np.mean(radii)) / self.camera.m_per_px) if radii else None
         self.n_markers = len(radii)
-        _ensure_headless_gl()
         self._renderer: mujoco.Renderer | None = mujoco.Renderer(model, height_px, width_px)
         self._option = mujoco.MjvOption()
         self._option.sitegroup[:] = 0

@@ -91,7 +91,8 @@ class Twin:
         obj = mujoco.mjtObj
         try:
             self._q = {j: m.jnt_qposadr[name(m, obj.mjOBJ_JOINT, j)] for j in (
-                "stage_x", "stage_y", "stage_yaw", "guide_p", "guide_q", "pzt1_x", "pzt2_y")}
+                "stage_x", "stage_y", "stage_yaw", "guide_p", "guide_q", "pzt1_x", "pzt2_y",
+                "hinge_p", "hinge_q")}
             self._v = {j: m.jnt_dofadr[name(m, obj.mjOBJ_JOINT, j)] for j in (
                 "stage_x", "stage_y", "stage_yaw", "guide_p", "guide_q", "hinge_p", "hinge_q",
                 "pzt1_x", "pzt2_y")}
@@ -170,9 +171,7 @@ class Twin:
         d.qpos[q["guide_p"]] = x_pb - CARRIAGE_HOME
         d.qpos[q["guide_q"]] = y_qb - CARRIAGE_HOME
         d.qpos[q["pzt1_x"]], d.qpos[q["pzt2_y"]] = tips.x_q, tips.y_p
-        for j in ("hinge_p", "hinge_q"):
-            d.qpos[self.model.jnt_qposadr[mujoco.mj_name2id(
-                self.model, mujoco.mjtObj.mjOBJ_JOINT, j)]] = pose.theta
+        d.qpos[q["hinge_p"]] = d.qpos[q["hinge_q"]] = pose.theta
         d.act[:] = (tips.x_q, tips.y_p)
         mujoco.mj_forward(self.model, self.data)
         self._settle()
