@@ -10,8 +10,10 @@ Step 1, s1 = e_theta (Eq. 20-21). u = sigma1 k_rot sgn(s1) [1, 1], with
     sigma1 = sgn(G . [1, 1]), so thetadot = k_rot |G . [1,1]| sgn(s1) and
     V1dot = -k_rot |G . [1,1]| |s1| < 0. The paper's sigma1 = +1 is its
     model's sign at home; the physical model has G . [1,1] < 0 there.
-Step 2, s2 = a (x - x_d) - (y - y_d) (Eq. 24-26), a = J_d (Eq. 23): the
-    signed offset from the sliding line through the target. Under
+Step 2, s2 = a (x - x_d) - (y - y_d) (Eq. 24-26): the signed offset from
+    the sliding line through the target. Its slope a is the slope of the
+    J_c = J_d contour (Eq. 24, the paper's -0.7414 for Fig. 7) or, with
+    ``line="tangent"``, J_d itself (Eq. 23); ``kinematics.sliding_slope``. Under
     thetadot = 0, u = u1 n with n = [1, -G1/G2] (u2 = -(K1/K2) u1), plus the
     orientation hold c = [0, sigma2 k_rot sgn(s1)], sigma2 = sgn(G2). With
     w2 = [a, -1, 0], s2dot = w2 F (u1 n + c); setting s2dot =
@@ -90,6 +92,8 @@ class SlidingModeController:
     max_speed: float = 20e-3
     """Tip speed limit [m/s]; commands are scaled down together to it."""
     geometry: StageGeometry = GEOMETRY
+    line: str = "contour"
+    """Which sliding line (``kinematics.SLIDING_LINES``): the paper's J_c contour or the tangent."""
 
     def __post_init__(self) -> None:
         self.target: Pose | None = None
@@ -102,7 +106,7 @@ class SlidingModeController:
 
     def reset(self, target: Pose) -> None:
         self.target = target
-        self.slope = sliding_slope(self.model, target, self.geometry)
+        self.slope = sliding_slope(self.model, target, self.geometry, self.line)
         self._step = 1
 
     def surfaces(self, pose: Pose) -> tuple[float, float, float]:

@@ -14,6 +14,7 @@ from stage_twin.cli import main
     (["move", "--target", "0", "0", "40"], "angular range"),
     (["move", "--target", "nan", "0", "0"], "finite"),
     (["experiment", "exp1", "--trials", "0"], ">= 1"),
+    (["move", "--target", "0", "0", "0", "--line", "straight"], "contour"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -37,6 +38,14 @@ def test_move_json_has_the_documented_keys(capsys):
     assert obj["target"] == pytest.approx([-20, 20, 0])
     assert rc == (0 if obj["converged"] else 1)
     assert obj["sim_time_s"] <= 10.02
+    assert obj["line"] == "contour"
+
+
+def test_move_takes_the_tangent_line(capsys):
+    main(["move", "--target", "-20", "20", "1", "--json", "--max-time", "2", "--line", "tangent"])
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["line"] == "tangent"
+    assert obj["slope_a"] == pytest.approx(-0.9657, abs=5e-4)  # J_d, physical model, at the target
 
 
 @pytest.mark.parametrize("fig", ["fig4", "fig6"])

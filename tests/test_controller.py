@@ -17,12 +17,14 @@ POSES = [Pose(x * 1e-3, y * 1e-3, math.radians(th))
          for x in (-5, 0, 5) for y in (-5, 0, 5) for th in (-8, 0, 8)]
 
 
+@pytest.mark.parametrize("line", ["contour", "tangent"])
 @pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=lambda m: m.name)
 @pytest.mark.parametrize("step", [1, 2, 3])
-def test_each_reaching_law_decreases_its_lyapunov_function(model, step):
-    """V = s^2/2 decreases under the model the controller is given (Eq. 21, 26, 28)."""
+def test_each_reaching_law_decreases_its_lyapunov_function(model, step, line):
+    """V = s^2/2 decreases under the model the controller is given (Eq. 21, 26, 28),
+    for either sliding line (no speed limit, so the law itself is tested)."""
     rng = np.random.default_rng(step)
-    ctl = SlidingModeController(model, max_speed=1.0)
+    ctl = SlidingModeController(model, max_speed=math.inf, line=line)
     for pose in POSES:
         target = Pose(pose.x + rng.uniform(-2e-3, 2e-3), pose.y + rng.uniform(-2e-3, 2e-3),
                       pose.theta + math.radians(rng.uniform(-1, 1)))
@@ -39,31 +41,37 @@ def test_each_reaching_law_decreases_its_lyapunov_function(model, step):
                 abs(model.theta_gains(pose)[1]) * k_rot * np.sign(s[0]), rel=1e-9, abs=1e-15)
 
 
-def test_fig7_slope_and_paper_value():
-    """Eq. 23 at [1 mm, 2 mm, 1 deg] gives a = -0.7279 with the paper's model; the
-    paper prints -0.7414 "from the contour plot" (Sec. IV-D): 0.0135 apart, so the
-    two agree to one decimal only. Eq. 23 does not depend on the mass."""
+def test_fig7_slope_agrees_with_the_paper_to_three_decimals():
+    """The sliding line of Eq. 24 is the J_c = J_d contour; its slope at
+    [1 mm, 2 mm, 1 deg] with the paper's model is the printed -0.7414
+    (Sec. IV-D). Eq. 23 does not depend on the mass."""
     spec = load_experiment("fig7")
     ctl = SlidingModeController(PaperModel())
     ctl.reset(spec.target)
-    assert ctl.slope == pytest.approx(-0.72793, abs=1e-5)
-    assert abs(ctl.slope - spec.paper["paper_slope"]) < 0.02
+    assert abs(ctl.slope - spec.paper["paper_slope"]) < 5e-4
+    tangent = SlidingModeController(PaperModel(), line="tangent")
+    tangent.reset(spec.target)
+    assert tangent.slope == pytest.approx(-0.72793, abs=1e-5)
 
 
-@pytest.fixture(scope="module")
-def fig7_result():
-    return run_move(trial_config(load_experiment("fig7"), max_time=120.0))
+@pytest.fixture(scope="module", params=["contour", "tangent"])
+def fig7_result(request):
+    return run_move(trial_config(load_experiment("fig7"), max_time=120.0, line=request.param))
 
 
 def test_fig7_kinematic_run_reaches_the_target_in_x_and_stays_near(fig7_result):
     """Fig. 7 with the paper's model on itself: x converges to nanometres, y and
     theta stop where the two corrections that share u2 in step 3 (k_rot sgn(s1)
-    and k_sld sgn(s2), Eq. 27) balance: measured 0.39 um and 0.0019 deg."""
+    and k_sld sgn(s2), Eq. 27) balance. Measured: 6.63 um / 0.032 deg with the
+    paper's contour line, 0.39 um / 0.0019 deg with the tangent line (the
+    contour line is not a thetadot = 0 path, so step 3 must hold the stage on
+    it against the model all the way in)."""
     r = fig7_result
     err = r.config.target.as_array() - r.final_true
+    y_max, theta_max = {"contour": (7e-6, 0.035), "tangent": (0.5e-6, 0.003)}[r.config.line]
     assert abs(err[0]) < 10e-9
-    assert abs(err[1]) < 0.5e-6
-    assert abs(math.degrees(err[2])) < 0.003
+    assert abs(err[1]) < y_max
+    assert abs(math.degrees(err[2])) < theta_max
     assert set(np.unique(r.samples["step"])) == {1, 2, 3}
     speeds = np.abs(np.vstack([r.samples["u1"], r.samples["u2"]]))
     assert speeds.max() <= ServoParams().max_speed + 1e-12
@@ -72,9 +80,9 @@ def test_fig7_kinematic_run_reaches_the_target_in_x_and_stays_near(fig7_result):
 def test_fig7_step_2_reaches_the_sliding_line_at_the_node(fig7_result):
     """All thetadot = 0 paths at theta_d meet at the node X* where the CoM is
     over T (docs/controller.md), so step 2 meets the sliding line through the
-    target there: 0.7 mm from X* = (-8.30, 8.30) mm, 12 mm from where step 1
-    ended (paper Sec. VI: "larger travel distance along with a less intuitive
-    path")."""
+    target near there: 0.5-0.7 mm from X* = (-8.30, 8.30) mm, 12 mm from where
+    step 1 ended (paper Sec. VI: "larger travel distance along with a less
+    intuitive path")."""
     s = fig7_result.samples
     k = int(np.flatnonzero((s["step"][:-1] == 2) & (s["step"][1:] == 3))[0]) + 1
     th = fig7_result.config.target.theta
@@ -84,7 +92,7 @@ def test_fig7_step_2_reaches_the_sliding_line_at_the_node(fig7_result):
 
 
 @pytest.mark.xfail(strict=True, reason="known weakness: step-3 corrections of s1 and s2 share u2 "
-                   "and balance at 0.39 um / 0.0019 deg (see docs/controller.md)")
+                   "and balance 0.39-6.6 um / 0.0019-0.032 deg off (see docs/controller.md)")
 def test_fig7_converges_within_10_nm_and_1e_4_deg(fig7_result):
     err = fig7_result.config.target.as_array() - fig7_result.final_true
     assert abs(err[0]) < 10e-9 and abs(err[1]) < 10e-9 and abs(math.degrees(err[2])) < 1e-4

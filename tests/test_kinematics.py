@@ -143,16 +143,39 @@ def test_state_rate_alpha_dot_is_eq11_derivative():
     assert rate[3] == pytest.approx((alpha_of_pose(later) - alpha_of_pose(earlier)) / (2 * h), rel=1e-6)
 
 
-def test_sliding_slope_for_fig6_target():
-    """Paper prints a = -0.7414 for [1 mm, 2 mm, 1 deg], read from a contour
-    plot (Fig. 6); Eq. 22 with the reconstructed Eq. 10 gives -0.7279 (1.8 %
-    off), the physical model -0.6521."""
+def test_sliding_slope_for_fig7_target():
+    """The paper prints a = -0.7414 for [1 mm, 2 mm, 1 deg], read "from the
+    contour plot for J_c": the slope of the J_c = J_d contour (Eq. 24) with the
+    reconstructed Eq. 10 is -0.7414 too. J_d itself (Eq. 23, the direction of
+    thetadot = 0 motion at the target) is -0.7279: the line is not tangent to
+    the path. The physical model gives -0.6773 and -0.6521."""
     target = Pose(1e-3, 2e-3, 1 * DEG)
-    a_paper = sliding_slope(PaperModel(), target)
-    a_phys = sliding_slope(PhysicalModel(), target)
-    assert a_paper == pytest.approx(-0.7279, abs=5e-4)
-    assert a_phys == pytest.approx(-0.6521, abs=5e-4)
-    assert a_paper == pytest.approx(-0.7414, rel=0.025)
+    assert sliding_slope(PaperModel(), target) == pytest.approx(-0.7414, abs=5e-4)
+    assert sliding_slope(PaperModel(), target, line="tangent") == pytest.approx(-0.7279, abs=5e-4)
+    assert sliding_slope(PhysicalModel(), target) == pytest.approx(-0.6773, abs=5e-4)
+    assert sliding_slope(PhysicalModel(), target, line="tangent") == pytest.approx(-0.6521, abs=5e-4)
+
+
+@pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=["paper", "physical"])
+def test_contour_slope_is_constant_along_the_contour(model):
+    """The "contour" slope is that of the level set of J_c: J_c at a point a
+    small step along the line differs from J_d by O(step^2) only, and the
+    two readings coincide at theta = 0, where the paths are straight."""
+    target = Pose(1e-3, 2e-3, 1 * DEG)
+    a = sliding_slope(model, target)
+    step = 1e-4
+    along = Pose(target.x + step, target.y + a * step, target.theta)
+    across = Pose(target.x + step, target.y - step / a, target.theta)
+    jd = jc(model, target)
+    assert abs(jc(model, along) - jd) < 1e-3 * abs(jc(model, across) - jd)
+    flat = Pose(-1e-4, 1e-4, 0.0)
+    assert sliding_slope(model, flat) == pytest.approx(sliding_slope(model, flat, line="tangent"),
+                                                       rel=1e-6)
+
+
+def test_unknown_sliding_line_is_refused():
+    with pytest.raises(ValueError, match="line = 'straight' must be one of contour, tangent"):
+        sliding_slope(PaperModel(), Pose(0.0, 0.0, 0.0), line="straight")
 
 
 @pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=["paper", "physical"])

@@ -59,6 +59,10 @@ def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
     p.add_argument("--model", choices=("paper", "physical"), default=default,
                    help="passive-DOF model inside the controller: Eq. 13 as printed "
                         f"('paper') or the zero-momentum model ('physical'); default {default}")
+    p.add_argument("--line", choices=("contour", "tangent"), default="contour",
+                   help="sliding line of step 2-3: the J_c = J_d contour of Eq. 24 as the paper "
+                        "defines it ('contour', default) or the thetadot = 0 direction J_d at the "
+                        "target ('tangent')")
 
 
 def _add_recording(p: argparse.ArgumentParser) -> None:
@@ -135,7 +139,7 @@ def _cmd_move(args) -> int:
 
     from .recording import recorder_from_args
 
-    config = MoveConfig(target=Pose.from_user(*args.target), model=args.model,
+    config = MoveConfig(target=Pose.from_user(*args.target), model=args.model, line=args.line,
                         max_time=args.max_time).validate()
     rec = recorder_from_args(args, "move")
     with rec if rec is not None else contextlib.nullcontext():  # closes the recording on error
@@ -151,7 +155,7 @@ def _run_named(name: str, args, out_root: Path) -> dict:
     spec = load_experiment(name)
     out = out_root / spec.name
     print(f"{spec.title}: {args.trials or spec.trials} trial(s), controller model "
-          f"'{args.model}', results in {out}/", flush=True)
+          f"'{args.model}', {args.line} sliding line, results in {out}/", flush=True)
 
     def progress(r):
         s = r.summary()
@@ -162,7 +166,8 @@ def _run_named(name: str, args, out_root: Path) -> dict:
 
     with TrialRecorders(args, spec.name) as recorders:  # one .rrd per trial, closed on error
         results = run_experiment(spec, trials=args.trials, seed=args.seed, model=args.model,
-                                 max_time=args.max_time, recorder_factory=recorders,
+                                 max_time=args.max_time, line=args.line,
+                                 recorder_factory=recorders,
                                  progress=progress)
     return write_results(out, spec, results)
 
@@ -181,6 +186,8 @@ def _cmd_reproduce(args) -> int:
     if args.what != "table2":
         from . import plots
 
+        if args.what == "fig7":
+            return plots.reproduce_fig7(args.out / "fig7", line=args.line)
         return getattr(plots, f"reproduce_{args.what}")(args.out / args.what)
     summaries = []
     for name in EXPERIMENT_NAMES:

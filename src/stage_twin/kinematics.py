@@ -56,6 +56,7 @@ __all__ = [
     "vector_fields",
     "lie_bracket_ranks",
     "sliding_slope",
+    "SLIDING_LINES",
     "jc",
 ]
 
@@ -232,6 +233,26 @@ def jc(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> float:
     return float(v[1] / v[0])
 
 
-def sliding_slope(model: PassiveModel, target: Pose, g: StageGeometry = GEOMETRY) -> float:
-    """Slope a of the sliding line through the target (Eq. 23-24): a = J_d."""
-    return jc(model, target, g)
+SLIDING_LINES = ("contour", "tangent")
+"""The two readings of the sliding line of Eq. 24 (``sliding_slope``)."""
+
+
+def sliding_slope(model: PassiveModel, target: Pose, g: StageGeometry = GEOMETRY,
+                  line: str = "contour") -> float:
+    """Slope a of the sliding line through the target (Eq. 23-24).
+
+    ``"contour"`` (the paper's definition): the line is the set of points
+    where J_c = J_d (Eq. 24), so a is the slope of the J_c contour through
+    the target, -(dJc/dx)/(dJc/dy). This gives the paper's a = -0.7414 for
+    Fig. 7 (it read a off the contour plot of Fig. 6).
+    ``"tangent"``: a = J_d (Eq. 23), the thetadot = 0 direction of motion at
+    the target, which the derivation of Eq. 26 assumes. The two agree only
+    where the thetadot = 0 paths are straight (theta = 0, ``docs/controller.md``).
+    """
+    if line == "tangent":
+        return jc(model, target, g)
+    if line != "contour":
+        raise ValueError(f"line = {line!r} must be one of {', '.join(SLIDING_LINES)}")
+    h = 1e-6  # [m]; J_c is smooth on this scale (central differences, error O(h^2))
+    at = lambda dx, dy: jc(model, Pose(target.x + dx, target.y + dy, target.theta), g)
+    return -(at(h, 0.0) - at(-h, 0.0)) / (at(0.0, h) - at(0.0, -h))

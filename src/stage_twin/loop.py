@@ -22,7 +22,7 @@ import numpy as np
 from controllers import Gains, SlidingModeController, Tolerances
 
 from .geometry import Pose, check_reachable, guide_positions, limit_violation, tips_from_pose
-from .kinematics import MODEL_NAMES, PassiveModel, make_model, pose_rate
+from .kinematics import MODEL_NAMES, SLIDING_LINES, PassiveModel, make_model, pose_rate
 from .params import ParameterError, TwinParams
 from .sensors import Sensors, SensorRangeError
 from .twin import SimulationError, Twin, TruthSample
@@ -47,6 +47,8 @@ class MoveConfig:
     target: Pose
     model: str = "physical"
     """Passive-DOF model inside the controller: "paper" or "physical"."""
+    line: str = "contour"
+    """Sliding line of the controller: "contour" (Eq. 24, the paper's) or "tangent" (J_d)."""
     plant: str = "twin"
     twin: TwinParams = field(default_factory=TwinParams)
     gains: Gains = field(default_factory=Gains)
@@ -70,6 +72,8 @@ class MoveConfig:
     def validate(self) -> "MoveConfig":
         if self.model not in MODEL_NAMES:
             raise ParameterError(f"model = {self.model!r} must be one of {', '.join(MODEL_NAMES)}")
+        if self.line not in SLIDING_LINES:
+            raise ParameterError(f"line = {self.line!r} must be one of {', '.join(SLIDING_LINES)}")
         if self.plant not in PLANTS:
             raise ParameterError(f"plant = {self.plant!r} must be one of {', '.join(PLANTS)}")
         for name, v in (("target.x", self.target.x), ("target.y", self.target.y),
@@ -124,6 +128,7 @@ class MoveResult:
             "wall_time_s": self.wall_time,
             "slope_a": self.slope,
             "model": self.config.model,
+            "line": self.config.line,
             "plant": self.config.plant,
             "seed": self.seed,
             **({"image": self.image} if self.image is not None else {}),
@@ -190,7 +195,8 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
         config.start_jitter[0], config.start_jitter[0], config.start_jitter[1])
     start = Pose(config.start.x + jit[0], config.start.y + jit[1], config.start.theta + jit[2])
     controller = SlidingModeController(model, config.gains, config.tolerances,
-                                       max_speed=params.servo.max_speed, geometry=params.geometry)
+                                       max_speed=params.servo.max_speed, geometry=params.geometry,
+                                       line=config.line)
     controller.reset(config.target)
     cols: dict[str, list[float]] = {k: [] for k in SAMPLE_FIELDS}
     if recorder is not None:

@@ -68,17 +68,19 @@ def plot_move(result, path: Path, title: str = "") -> Path:
     return path
 
 
-def reproduce_fig7(out_dir: Path) -> int:
+def reproduce_fig7(out_dir: Path, line: str = "contour") -> int:
     """Fig. 7: the paper model on itself (kinematic plant) from home to
-    [1 mm, 2 mm, 1 deg] at 100 Hz; prints the slope a, writes plots and JSON."""
+    [1 mm, 2 mm, 1 deg] at 100 Hz; prints the slope a, writes plots and JSON.
+    ``line``: the controller's sliding line (``kinematics.sliding_slope``)."""
     from .experiments import load_experiment, trial_config
     from .loop import run_move
 
     spec = load_experiment("fig7")
-    result = run_move(trial_config(spec, max_time=120.0))
+    result = run_move(trial_config(spec, max_time=120.0, line=line))
     s = result.summary()
     e = s["error_true"]
-    print(f"slope of the sliding line a = {result.slope:.4f} (Eq. 23 at the target; the paper "
+    how = "J_c contour through the target, Eq. 24" if line == "contour" else "J_d, Eq. 23"
+    print(f"slope of the sliding line a = {result.slope:.4f} ({how}; the paper "
           f"prints {spec.paper.get('paper_slope', float('nan'))})")
     print(f"final error [{e[0]:+.4f} um, {e[1]:+.4f} um, {e[2]:+.6f} deg]; {s['reason']}; "
           f"settled at {s['settle_time_s']:.2f} s")
