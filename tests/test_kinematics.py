@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from stage_twin.geometry import Pose, alpha_of_pose, cross2, points_of_pose
-from stage_twin.kinematics import (PaperModel, PhysicalModel, _bracket, jc, lie_bracket_ranks,
+from stage_twin.kinematics import (PaperModel, PhysicalModel, _bracket, jc, lie_bracket_ranks, node,
+                                   spiral_invariant,
                                    make_model, paper_eq6_theta_rate, pose_rate, sliding_slope,
                                    state_rate, tip_map, vector_fields)
 from stage_twin.params import GEOMETRY as G
@@ -214,3 +215,33 @@ def test_thetadot_zero_paths_fan_out_of_the_node_where_the_com_is_over_T(deg):
         assert along[0] == pytest.approx(ray_slope, abs=1e-9)
     else:
         assert abs(along[0] - ray_slope) > 0.02
+
+
+@pytest.mark.parametrize("theta_deg", [-10.0, -1.0, 0.0, 3.0, 10.0])
+def test_thetadot_zero_paths_of_the_physical_model_are_log_spirals(theta_deg):
+    """Under thetadot = 0 O moves at the constant angle theta to the ray from the
+    node X*(theta), and phi - tan(theta) ln r is constant along the path
+    (RK4 over 10 mm of travel, kinematics.spiral_invariant)."""
+    model = PhysicalModel()
+    th = theta_deg * DEG
+
+    def velocity(p):
+        pose = Pose(p[0], p[1], th)
+        k1, k2 = model.theta_gains(pose)
+        v = pose_rate(model, pose, np.array([k2, -k1]))
+        assert abs(v[2]) < 1e-12 * np.linalg.norm(v[:2])
+        return v[:2] / np.linalg.norm(v[:2])
+
+    p = np.array([3e-3, -2e-3])
+    lam0 = spiral_invariant(Pose(p[0], p[1], th))
+    h = 1e-4
+    for _ in range(100):
+        v = velocity(p)
+        radial = p - node(th)
+        angle = math.atan2(cross2(radial, v), radial @ v)
+        assert abs(math.remainder(angle - th, math.pi)) < 1e-9  # out of or into the node
+        k1 = velocity(p); k2 = velocity(p + h / 2 * k1)
+        k3 = velocity(p + h / 2 * k2); k4 = velocity(p + h * k3)
+        p = p + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    assert spiral_invariant(Pose(p[0], p[1], th)) == pytest.approx(lam0, abs=1e-9)
+    assert np.hypot(*(p - [3e-3, -2e-3])) > 9e-3

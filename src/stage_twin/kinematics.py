@@ -57,6 +57,8 @@ __all__ = [
     "lie_bracket_ranks",
     "sliding_slope",
     "SLIDING_LINES",
+    "node",
+    "spiral_invariant",
     "jc",
 ]
 
@@ -256,3 +258,26 @@ def sliding_slope(model: PassiveModel, target: Pose, g: StageGeometry = GEOMETRY
     h = 1e-6  # [m]; J_c is smooth on this scale (central differences, error O(h^2))
     at = lambda dx, dy: jc(model, Pose(target.x + dx, target.y + dy, target.theta), g)
     return -(at(h, 0.0) - at(-h, 0.0)) / (at(0.0, h) - at(0.0, -h))
+
+
+def node(theta: float, g: StageGeometry = GEOMETRY) -> np.ndarray:
+    """X*(theta) [m]: the position of O at which the CoM is over T, where
+    G_theta of the physical model vanishes and all thetadot = 0 paths at this
+    theta meet: X* = (D_x + C_x cos th, D_y - C_y cos th) (docs/derivations.md)."""
+    c = math.cos(theta)
+    return np.array([g.d_x + g.com_body[0] * c, g.d_y - g.com_body[1] * c])
+
+
+def spiral_invariant(pose: Pose, g: StageGeometry = GEOMETRY) -> float:
+    """phi - tan(theta) ln(r / 1 m): constant along every thetadot = 0 path of the
+    physical model at fixed theta, (r, phi) the polar coordinates of O about
+    the node X*(theta) [rad].
+
+    At fixed theta, T = (D_x, D_y) - tan th (Y_O, X_O) and C are affine in O,
+    and C - T = (1/cos th) Rot(th) (O - X*). Under thetadot = 0 the CoM moves
+    along C - T (for any rho), so O moves at the constant angle theta to the
+    ray from X*: the paths are logarithmic spirals of pitch theta about X*
+    (straight rays at theta = 0, where the paper's straight sliding line is a
+    path). Defined modulo 2 pi."""
+    d = np.array([pose.x, pose.y]) - node(pose.theta, g)
+    return math.atan2(d[1], d[0]) - math.tan(pose.theta) * math.log(math.hypot(*d))
