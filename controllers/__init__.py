@@ -2,6 +2,11 @@
 clock in, tip velocities out, so the same code could drive the real stage."""
 
 from .base import Controller, StepStatus
+from .shooting import ShootingController
 from .sliding_mode import Gains, SlidingModeController, Tolerances
 
-__all__ = ["Controller", "StepStatus", "Gains", "SlidingModeController", "Tolerances"]
+__all__ = ["Controller", "StepStatus", "Gains", "SlidingModeController", "Tolerances",
+           "ShootingController", "CONTROLLER_NAMES"]
+
+CONTROLLER_NAMES = ("sliding_mode", "shooting")
+"""``sliding_mode``: the paper's three steps; ``shooting``: iterative shooting (not the paper's)."""

@@ -53,3 +53,12 @@ def test_figure_commands_write_their_png(fig, tmp_path):
     assert main(["reproduce", fig, "--out", str(tmp_path)]) == 0
     png = tmp_path / fig / f"{fig}.png"
     assert png.stat().st_size > 10_000
+
+
+def test_move_with_the_shooting_controller(capsys):
+    rc = main(["move", "--target", "-20", "20", "0", "--controller", "shooting", "--json",
+               "--max-time", "15"])
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["controller"] == "shooting"
+    assert rc == 0 and obj["converged"]
+    assert max(abs(e) for e in obj["error_true"][:2]) < 0.5

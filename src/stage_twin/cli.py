@@ -56,6 +56,10 @@ def _positive_int(text: str) -> int:
 
 
 def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
+    p.add_argument("--controller", choices=("sliding_mode", "shooting"), default="sliding_mode",
+                   help="the paper's three-step sliding-mode controller (default) or iterative "
+                        "shooting, which also places theta exactly (not the paper's; "
+                        "docs/controller.md)")
     p.add_argument("--model", choices=("paper", "physical"), default=default,
                    help="passive-DOF model inside the controller: Eq. 13 as printed "
                         f"('paper') or the zero-momentum model ('physical'); default {default}")
@@ -113,6 +117,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=_positive_int, default=2, help="worker processes")
     sw.add_argument("--out", type=Path, default=Path("runs") / "sweep")
     sw.add_argument("--max-time", type=_finite, default=120.0, help="simulated-time limit [s]")
+    sw.add_argument("--controller", choices=("sliding_mode", "shooting"), default="sliding_mode")
 
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument("--out", type=Path, default=Path("runs") / "mismatch",
@@ -140,7 +145,7 @@ def _cmd_move(args) -> int:
     from .recording import recorder_from_args
 
     config = MoveConfig(target=Pose.from_user(*args.target), model=args.model, line=args.line,
-                        max_time=args.max_time).validate()
+                        controller=args.controller, max_time=args.max_time).validate()
     rec = recorder_from_args(args, "move")
     with rec if rec is not None else contextlib.nullcontext():  # closes the recording on error
         result = run_move(config, seed=args.seed, recorder=rec)
@@ -154,8 +159,9 @@ def _run_named(name: str, args, out_root: Path) -> dict:
 
     spec = load_experiment(name)
     out = out_root / spec.name
-    print(f"{spec.title}: {args.trials or spec.trials} trial(s), controller model "
-          f"'{args.model}', {args.line} sliding line, results in {out}/", flush=True)
+    how = f"{args.line} sliding line" if args.controller == "sliding_mode" else "shooting"
+    print(f"{spec.title}: {args.trials or spec.trials} trial(s), controller {how}, model "
+          f"'{args.model}', results in {out}/", flush=True)
 
     def progress(r):
         s = r.summary()
@@ -167,6 +173,7 @@ def _run_named(name: str, args, out_root: Path) -> dict:
     with TrialRecorders(args, spec.name) as recorders:  # one .rrd per trial, closed on error
         results = run_experiment(spec, trials=args.trials, seed=args.seed, model=args.model,
                                  max_time=args.max_time, line=args.line,
+                                 controller=args.controller,
                                  recorder_factory=recorders,
                                  progress=progress)
     return write_results(out, spec, results)
@@ -187,7 +194,8 @@ def _cmd_reproduce(args) -> int:
         from . import plots
 
         if args.what == "fig7":
-            return plots.reproduce_fig7(args.out / "fig7", line=args.line)
+            return plots.reproduce_fig7(args.out / "fig7", line=args.line,
+                                        controller=args.controller)
         return getattr(plots, f"reproduce_{args.what}")(args.out / args.what)
     summaries = []
     for name in EXPERIMENT_NAMES:
@@ -205,7 +213,8 @@ def _cmd_sweep(args) -> int:
     from .sweep import build_cases, format_rows, load_sweep, parse_param, run_sweep
 
     grid = dict(parse_param(p) for p in args.param)
-    cases = build_cases(args.name, grid, trials=args.trials, seed=args.seed, max_time=args.max_time)
+    cases = build_cases(args.name, grid, trials=args.trials, seed=args.seed, max_time=args.max_time,
+                        controller=args.controller)
     print(f"sweep of {args.name}: {len(cases)} case(s) on {args.workers} worker(s), "
           f"results in {args.out}/ (resumable)", flush=True)
     n = run_sweep(cases, args.out, workers=args.workers,

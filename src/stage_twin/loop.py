@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from controllers import Gains, SlidingModeController, Tolerances
+from controllers import CONTROLLER_NAMES, Gains, ShootingController, SlidingModeController, Tolerances
 
 from .geometry import Pose, check_reachable, guide_positions, limit_violation, tips_from_pose
 from .kinematics import MODEL_NAMES, SLIDING_LINES, PassiveModel, make_model, pose_rate
@@ -47,6 +47,8 @@ class MoveConfig:
     target: Pose
     model: str = "physical"
     """Passive-DOF model inside the controller: "paper" or "physical"."""
+    controller: str = "sliding_mode"
+    """"sliding_mode" (the paper's three steps) or "shooting" (controllers.shooting)."""
     line: str = "contour"
     """Sliding line of the controller: "contour" (Eq. 24, the paper's) or "tangent" (J_d)."""
     plant: str = "twin"
@@ -60,6 +62,10 @@ class MoveConfig:
     """A move has settled when the measured |e_x|, |e_y| < band[0] and
     |e_theta| < band[1], each averaged over the last ``hold_time`` (the
     sensor noise is averaged out; the band is on the mean)."""
+    settle_jump: tuple[float, float] = (2e-6, math.radians(3e-3))
+    """...and the latest reading is within this of the window mean [m, rad]
+    (chosen: ~5x the per-tick sensor noise, 0.36 um / 4.4e-4 deg), so a stage
+    that has just started to move away is not called settled."""
     hold_time: float = 1.0
     """Averaging window of the settle test, and how long it must hold [s]."""
     max_time: float = 60.0
@@ -72,6 +78,9 @@ class MoveConfig:
     def validate(self) -> "MoveConfig":
         if self.model not in MODEL_NAMES:
             raise ParameterError(f"model = {self.model!r} must be one of {', '.join(MODEL_NAMES)}")
+        if self.controller not in CONTROLLER_NAMES:
+            raise ParameterError(f"controller = {self.controller!r} must be one of "
+                                 f"{', '.join(CONTROLLER_NAMES)}")
         if self.line not in SLIDING_LINES:
             raise ParameterError(f"line = {self.line!r} must be one of {', '.join(SLIDING_LINES)}")
         if self.plant not in PLANTS:
@@ -127,6 +136,7 @@ class MoveResult:
             "sim_time_s": self.sim_time,
             "wall_time_s": self.wall_time,
             "slope_a": self.slope,
+            "controller": self.config.controller,
             "model": self.config.model,
             "line": self.config.line,
             "plant": self.config.plant,
@@ -194,9 +204,14 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
     jit = np.random.default_rng(jitter_seed).standard_normal(3) * (
         config.start_jitter[0], config.start_jitter[0], config.start_jitter[1])
     start = Pose(config.start.x + jit[0], config.start.y + jit[1], config.start.theta + jit[2])
-    controller = SlidingModeController(model, config.gains, config.tolerances,
-                                       max_speed=params.servo.max_speed, geometry=params.geometry,
-                                       line=config.line)
+    controller: Any
+    if config.controller == "shooting":
+        controller = ShootingController(model, max_speed=params.servo.max_speed,
+                                        geometry=params.geometry, period=params.control_period)
+    else:
+        controller = SlidingModeController(model, config.gains, config.tolerances,
+                                           max_speed=params.servo.max_speed,
+                                           geometry=params.geometry, line=config.line)
     controller.reset(config.target)
     cols: dict[str, list[float]] = {k: [] for k in SAMPLE_FIELDS}
     if recorder is not None:
@@ -233,8 +248,11 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
                 recorder.tick(sample, plant)
             errs.append(err)
             mean_err = np.mean(errs, axis=0)
+            jump = np.abs(err - mean_err)
             in_band = (len(errs) >= window and abs(mean_err[0]) < band[0]
-                       and abs(mean_err[1]) < band[0] and abs(mean_err[2]) < band[1])
+                       and abs(mean_err[1]) < band[0] and abs(mean_err[2]) < band[1]
+                       and max(jump[0], jump[1]) < config.settle_jump[0]
+                       and jump[2] < config.settle_jump[1])
             if not in_band:
                 settle_since = math.nan
             elif math.isnan(settle_since):

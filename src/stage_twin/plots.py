@@ -32,8 +32,9 @@ def plot_move(result, path: Path, title: str = "") -> Path:
     a = ax[0, 0]
     a.plot(s["x"] * 1e3, s["y"] * 1e3, lw=1.2, label="path of O")
     span = np.array([s["x"].min(), s["x"].max()]) * 1e3
-    a.plot(span, result.slope * (span - target.x * 1e3) + target.y * 1e3, "k--", lw=0.8,
-           label=f"sliding line, a = {result.slope:.4f}")
+    if np.isfinite(result.slope):  # the shooting controller has no sliding line
+        a.plot(span, result.slope * (span - target.x * 1e3) + target.y * 1e3, "k--", lw=0.8,
+               label=f"sliding line, a = {result.slope:.4f}")
     a.plot(target.x * 1e3, target.y * 1e3, "r*", ms=12, label="target")
     a.set(xlabel="x_O (mm)", ylabel="y_O (mm)", title="trace of O")
     a.legend(fontsize=8)
@@ -68,20 +69,21 @@ def plot_move(result, path: Path, title: str = "") -> Path:
     return path
 
 
-def reproduce_fig7(out_dir: Path, line: str = "contour") -> int:
+def reproduce_fig7(out_dir: Path, line: str = "contour", controller: str = "sliding_mode") -> int:
     """Fig. 7: the paper model on itself (kinematic plant) from home to
     [1 mm, 2 mm, 1 deg] at 100 Hz; prints the slope a, writes plots and JSON.
-    ``line``: the controller's sliding line (``kinematics.sliding_slope``)."""
+    ``controller`` and ``line``: as in ``MoveConfig``."""
     from .experiments import load_experiment, trial_config
     from .loop import run_move
 
     spec = load_experiment("fig7")
-    result = run_move(trial_config(spec, max_time=120.0, line=line))
+    result = run_move(trial_config(spec, max_time=120.0, line=line, controller=controller))
     s = result.summary()
     e = s["error_true"]
     how = "J_c contour through the target, Eq. 24" if line == "contour" else "J_d, Eq. 23"
-    print(f"slope of the sliding line a = {result.slope:.4f} ({how}; the paper "
-          f"prints {spec.paper.get('paper_slope', float('nan'))})")
+    if controller == "sliding_mode":
+        print(f"slope of the sliding line a = {result.slope:.4f} ({how}; the paper "
+              f"prints {spec.paper.get('paper_slope', float('nan'))})")
     print(f"final error [{e[0]:+.4f} um, {e[1]:+.4f} um, {e[2]:+.6f} deg]; {s['reason']}; "
           f"settled at {s['settle_time_s']:.2f} s")
     out_dir.mkdir(parents=True, exist_ok=True)

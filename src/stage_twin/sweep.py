@@ -44,6 +44,7 @@ class SweepCase:
     trial: int
     seed: int
     max_time: float = 120.0
+    controller: str = "sliding_mode"
 
 
 def parse_param(text: str) -> tuple[str, list[float]]:
@@ -78,18 +79,20 @@ def apply_params(twin: TwinParams, params: dict[str, float]) -> TwinParams:
 
 
 def build_cases(experiment: str, grid: dict[str, list[float]], trials: int = 1, seed: int = 0,
-                max_time: float = 120.0) -> list[SweepCase]:
+                max_time: float = 120.0, controller: str = "sliding_mode") -> list[SweepCase]:
     """The full grid x trials, each case with its own child seed."""
     if trials < 1:
         raise ParameterError(f"trials = {trials} must be >= 1")
-    trial_config(load_experiment(experiment), max_time=max_time).validate()  # fail early
+    trial_config(load_experiment(experiment), max_time=max_time,
+                 controller=controller).validate()  # fail early
     names = sorted(grid)
     combos = list(itertools.product(*(grid[n] for n in names))) if names else [()]
     n = len(combos) * trials
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
     cases = []
     for i, (combo, trial) in enumerate(itertools.product(combos, range(trials))):
-        cases.append(SweepCase(i, experiment, tuple(zip(names, combo)), trial, seeds[i], max_time))
+        cases.append(SweepCase(i, experiment, tuple(zip(names, combo)), trial, seeds[i], max_time,
+                               controller))
     return cases
 
 
@@ -97,9 +100,11 @@ def run_case(case: SweepCase) -> dict[str, Any]:
     """One closed-loop move of the sweep; returns a flat result row (um, deg, s)."""
     spec = load_experiment(case.experiment)
     twin = apply_params(TwinParams(), dict(case.params))
-    result = run_move(trial_config(spec, twin=twin, max_time=case.max_time), seed=case.seed)
+    result = run_move(trial_config(spec, twin=twin, max_time=case.max_time,
+                                   controller=case.controller), seed=case.seed)
     s = result.summary()
     row: dict[str, Any] = {"case_id": case.case_id, "experiment": case.experiment,
+                           "controller": case.controller,
                            "trial": case.trial, "seed": case.seed}
     row.update({name: value for name, value in case.params})
     row.update({"converged": s["converged"], "reason": s["reason"],

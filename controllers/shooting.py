@@ -1,0 +1,264 @@
+"""Iterative shooting: a point-to-point controller that is not the paper's.
+
+Why it exists: the paper's three steps (``sliding_mode``) cannot end exactly
+on a target that needs a rotation. With x, y and theta to place and two
+inputs, one combination of the three errors is invariant to first order
+near the target (a Lie-bracket direction, ``docs/controller.md``); the
+paper's step 3 only has first-order corrections, so the stage stops where
+they balance. Moving along a bracket needs a loop of the tips, which this
+controller plans.
+
+How: stand still for ``average_ticks`` ticks and average the observed pose
+(Table I). If it is outside ``tolerance``, plan ``segments`` constant tip
+displacements d_k that take the controller's kinematic model (Eq. 5 with
+the model's G_theta) from that pose exactly to the target with the least
+tip travel: Gauss-Newton on the three end-pose equations, each step the
+least-norm solution of the linearised equations (theta weighted by D_y).
+Move the plan at ``speed`` and plan again. A round leaves only the error
+that the model did not predict, so on a plant close to the model the error
+shrinks by the mismatch factor every round.
+
+Chosen defaults: 6 segments (enough for one loop of the tips); tip speed
+2 mm/s (1/10 of the PZT limit, so the twin's servos follow closely);
+0.5 s of averaging per round far from the target, 2.5 s within 1 um (the
+per-tick noise of the observed pose, 0.36 um / 4.4e-4 deg, averages to
+~0.02 um);
+tolerance 0.07 um / 7e-4 deg, inside the loop's settle band (0.1 um / 1e-3
+deg) by the noise of the average.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stage_twin.geometry import Pose, guide_positions, observe, tips_from_pose
+from stage_twin.kinematics import PassiveModel, pose_rate, tip_map
+from stage_twin.params import GEOMETRY, StageGeometry
+from stage_twin.sensors import Measurement
+
+from .base import StepStatus
+
+__all__ = ["ShootingController", "plan_moves", "roll_out", "limit_excess"]
+
+MEASURE, MOVE = 1, 2
+"""The controller's phases, reported as ``StepStatus.step``."""
+
+
+def _segment(model: PassiveModel, pose: np.ndarray, d: np.ndarray, g: StageGeometry) -> np.ndarray:
+    """End pose after the tips move by d = [dx_Q, dy_P] [m] at a constant ratio
+    (RK4 in the path parameter, one substep per 0.5 mm of tip travel, at least 2)."""
+    n = max(2, math.ceil(float(np.max(np.abs(d))) / 0.5e-3))
+    f = lambda p: pose_rate(model, Pose(*p), d, g=g)
+    h = 1.0 / n
+    p = pose
+    for _ in range(n):
+        k1 = f(p)
+        k2 = f(p + h / 2 * k1)
+        k3 = f(p + h / 2 * k2)
+        k4 = f(p + h * k3)
+        p = p + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return p
+
+
+def roll_out(model: PassiveModel, start: np.ndarray, moves: np.ndarray,
+             g: StageGeometry = GEOMETRY) -> list[np.ndarray]:
+    """Poses [x, y, theta] at the start and after each tip displacement in ``moves`` (k x 2)."""
+    poses = [np.asarray(start, float)]
+    for d in moves:
+        poses.append(_segment(model, poses[-1], d, g))
+    return poses
+
+
+def limit_excess(pose: np.ndarray, g: StageGeometry = GEOMETRY, margin: float = 0.0) -> np.ndarray:
+    """How far [m] the PZTs (x_Q, y_P) and carriages (x_P^B, y_Q^B) at ``pose``
+    are beyond their ranges shrunk by ``margin`` (0 inside), shape (4,)."""
+    p = Pose(*pose)
+    tips = tips_from_pose(p, g)
+    values = np.array([tips.x_q, tips.y_p, *guide_positions(p, g)])
+    lo = np.array([g.pzt_range[0]] * 2 + [g.guide_travel[0]] * 2) + margin
+    hi = np.array([g.pzt_range[1]] * 2 + [g.guide_travel[1]] * 2) - margin
+    return np.maximum(values - hi, 0.0) + np.maximum(lo - values, 0.0)
+
+
+def plan_moves(model: PassiveModel, start: Pose, target: Pose, segments: int = 6,
+               g: StageGeometry = GEOMETRY, iterations: int = 30, phase: float = 0.0,
+               keep_clear: float = 2e-3) -> tuple[np.ndarray, float]:
+    """Tip displacements (segments x 2) [m] that take ``model`` from ``start``
+    to ``target``; returns them and the end-pose miss [m, theta weighted by
+    D_y]. Starts from the straight first-order move plus a small loop sized
+    for the bracket part of the error, then Gauss-Newton with least-norm
+    steps, so the plan stays close to that short start. Where a pose between
+    moves comes within ``keep_clear`` [m] of a PZT or guide end, the excess is
+    one more residual. ``phase`` turns the loop (another local solution)."""
+    scale = np.array([1.0, 1.0, g.d_y])
+    p0, goal = start.as_array(), target.as_array()
+
+    def residual(poses: list[np.ndarray]) -> np.ndarray:
+        excess = [limit_excess(p, g, keep_clear) for p in poses[1:]]
+        return np.concatenate([(poses[-1] - goal) * scale, *excess])
+
+    def residual_and_jacobian(moves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        poses = roll_out(model, p0, moves, g)
+        r = residual(poses)
+        jac = np.zeros((r.size, moves.size))
+        h = 1e-8  # [m] of tip travel; the map is smooth on this scale
+        for k in range(segments):  # a change of move k only affects moves k, k+1, ...
+            for j in range(2):
+                bumped = moves[k:].copy()
+                bumped[0, j] += h
+                tail = roll_out(model, poses[k], bumped, g)
+                jac[:, 2 * k + j] = (residual(poses[:k] + tail) - r) / h
+        return r, jac
+
+    r, jac = residual_and_jacobian(np.zeros((segments, 2)))
+    flat = -np.linalg.pinv(jac[:3]) @ r[:3]  # first order: one straight move, split
+    # A loop of the tips moves the stage along the bracket direction w by ~size^2 / D_y.
+    w = np.cross(jac[:3, 0], jac[:3, 1])
+    beta = abs(float(w @ r[:3])) / float(np.linalg.norm(w))
+    size = math.sqrt(beta * g.d_y) + 1e-3 * math.sqrt(float(np.linalg.norm(r[:3])) * g.d_y)
+    ring = 2 * math.pi * np.arange(segments) / segments + phase
+    flat += 0.3 * size * np.column_stack([np.cos(ring), np.sin(ring)]).ravel()
+    for _ in range(iterations):  # Gauss-Newton, least-norm steps, in a trust region
+        r, jac = residual_and_jacobian(flat.reshape(segments, 2))
+        if np.linalg.norm(r) < 1e-13:
+            break
+        step = -np.linalg.pinv(jac) @ r
+        cap = 0.5 * max(float(np.linalg.norm(flat)), size, 1e-7)  # [m]
+        norm = float(np.linalg.norm(step))
+        flat = flat + (step * cap / norm if norm > cap else step)
+    miss = (roll_out(model, p0, flat.reshape(segments, 2), g)[-1] - goal) * scale
+    return flat.reshape(segments, 2), float(np.linalg.norm(miss))
+
+
+@dataclass
+class ShootingController:
+    """Plan, move, measure, plan again (module doc). Same interface as the
+    sliding-mode controller; ``status.surfaces`` are (e_theta, e_y, e_x)."""
+
+    model: PassiveModel
+    max_speed: float = 20e-3
+    """PZT speed limit [m/s]; ``speed`` is clipped to it."""
+    geometry: StageGeometry = GEOMETRY
+    period: float = 0.01
+    """Control period [s] (paper: 100 Hz)."""
+    segments: int = 6
+    speed: float = 2e-3
+    """Tip speed while a plan is moved [m/s]."""
+    average_ticks: int = 50
+    """Readings averaged before a plan while the error is large."""
+    fine_ticks: int = 250
+    """Readings averaged when the error is within ``fine_below``: the noise of
+    the mean is then ~0.02 um, and a run loop whose settle test needs 2 s of
+    stillness sees the stage still for 2.5 s before the next move."""
+    fine_below: float = 1e-6
+    """[m, theta weighted by D_y]"""
+    tolerance: tuple[float, float] = (0.07e-6, math.radians(7e-4))
+    """Done when the averaged |e_x|, |e_y| < [0] [m] and |e_theta| < [1] [rad]."""
+    limit_margin: float = 1e-3
+    """Plans keep the PZTs and carriages this far from their ends [m]."""
+    bracket_dead_band: float = 0.1e-6
+    """Bracket components of the error below this [m] are left alone."""
+    adapt_above: float = 0.2e-6
+    """Learn the bracket gain only from rounds that aimed at least this far
+    along the bracket direction [m] (below, sensor noise dominates)."""
+    bracket_gain: float = 1.0
+    """Plant / model response along the bracket direction, learned each round."""
+    rounds: list[dict] = field(default_factory=list)
+    """One entry per plan: time, averaged error and plan size (for reports)."""
+
+    def __post_init__(self) -> None:
+        self.slope = float("nan")  # no sliding line
+        self.target: Pose | None = None
+        self._status = StepStatus(MEASURE, (0.0, 0.0, 0.0), Pose(0.0, 0.0, 0.0))
+
+    @property
+    def status(self) -> StepStatus:
+        return self._status
+
+    def reset(self, target: Pose) -> None:
+        self.target = target
+        self._queue: deque[np.ndarray] = deque()  # tip velocities still to send [m/s]
+        self._readings: list[np.ndarray] = []
+        self.rounds = []
+        self.bracket_gain = 1.0
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self._scale = np.array([1.0, 1.0, self.geometry.d_y])
+
+    def update(self, measurement: Measurement, t: float) -> np.ndarray:
+        if self.target is None:
+            raise RuntimeError("controller.reset(target) must be called before update")
+        pose, _ = observe(measurement.tips, measurement.y_qb, self.geometry)
+        e = self.target.as_array() - pose.as_array()
+        phase = MOVE if self._queue else MEASURE
+        self._status = StepStatus(phase, (e[2], e[1], e[0]), pose)
+        if self._queue:
+            return self._queue.popleft()
+        self._readings.append(pose.as_array())
+        if len(self._readings) < self.average_ticks:
+            return np.zeros(2)
+        mean = Pose(*np.mean(self._readings, axis=0))
+        err = self.target.as_array() - mean.as_array()
+        if (len(self._readings) < self.fine_ticks
+                and np.linalg.norm(err * self._scale) < self.fine_below):
+            return np.zeros(2)  # close: average longer before deciding
+        self._readings = []
+        tol = self.tolerance
+        if abs(err[0]) < tol[0] and abs(err[1]) < tol[0] and abs(err[2]) < tol[1]:
+            return np.zeros(2)
+        aim = self._aim(err)
+        moves = self._feasible_plan(mean, Pose(*(mean.as_array() + aim)),
+                                    float(np.linalg.norm(aim * self._scale)))
+        self.rounds.append({"t": t, "error": err.tolist(), "bracket_gain": self.bracket_gain,
+                            "travel": float(np.abs(moves).sum()) if moves is not None else 0.0})
+        self._last = (err, aim) if moves is not None else None
+        if moves is None:
+            return np.zeros(2)  # no plan within the limits: stand still (the loop times out)
+        v = min(self.speed, self.max_speed)
+        for d in moves:  # whole ticks at <= v per move, so each move is exact
+            n = max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period)))
+            self._queue.extend([d / (n * self.period)] * n)
+        return self._queue.popleft()
+
+    def _aim(self, err: np.ndarray) -> np.ndarray:
+        """The correction to plan for: ``err``, with its bracket component
+        divided by the gain the last round showed (module doc)."""
+        w = self._bracket_direction()
+        if self._last is not None:
+            before, aimed = self._last
+            intended = float(w @ (aimed * self._scale))
+            achieved = float(w @ ((before - err) * self._scale))
+            if abs(intended) > self.adapt_above:
+                gain = achieved / intended
+                sign = 1.0 if gain >= 0 else -1.0
+                self.bracket_gain = sign * min(max(abs(gain), 0.2), 5.0)
+        beta = float(w @ (err * self._scale))
+        # Below the dead band a loop costs more error than it removes: first order only.
+        wanted = beta / self.bracket_gain if abs(beta) > self.bracket_dead_band else 0.0
+        return err + (wanted - beta) * w / self._scale
+
+    def _bracket_direction(self) -> np.ndarray:
+        """Unit normal (x, y, D_y theta) of the plane of first-order motions at the target."""
+        pose = self.target
+        g = self.model.theta_gains(pose)
+        a, b = tip_map(pose, self.geometry)
+        f = np.vstack([a + np.outer(b, g), g]) * self._scale[:, None]
+        w = np.cross(f[:, 0], f[:, 1])
+        return w / np.linalg.norm(w)
+
+    def _feasible_plan(self, start: Pose, goal: Pose, error: float) -> np.ndarray | None:
+        """The first plan, over a few starting loops, that keeps to the limits and
+        whose model end pose misses by less than 1 nm or 5 % of ``error`` [m]
+        (the next round plans for the rest)."""
+        for phase in np.linspace(0.0, 2 * math.pi, 6, endpoint=False):
+            moves, miss = plan_moves(self.model, start, goal, self.segments,
+                                     self.geometry, phase=phase)
+            if miss > max(1e-9, 0.05 * error):
+                continue
+            poses = roll_out(self.model, start.as_array(), moves, self.geometry)
+            if not any(limit_excess(p, self.geometry, self.limit_margin).any() for p in poses):
+                return moves
+        return None
