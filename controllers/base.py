@@ -16,9 +16,10 @@ class StepStatus:
     """What the controller did on its last update (SI: m, rad)."""
 
     step: int
-    """Active step of the three-step strategy (1 rotate, 2 reach line, 3 slide)."""
+    """Active step: 1 rotate, 2 reach line, 3 slide (sliding mode); 1 measure,
+    2 move (shooting)."""
     surfaces: tuple[float, float, float]
-    """s1 [rad], s2 [m], s3 [m]."""
+    """s1 [rad], s2 [m], s3 [m] (sliding mode); e_theta [rad], e_y, e_x [m] (shooting)."""
     estimate: Pose
     """The pose the observer (Table I) gave."""
 

@@ -234,7 +234,10 @@ class ShootingController:
             if abs(intended) > self.adapt_above:
                 gain = achieved / intended
                 sign = 1.0 if gain >= 0 else -1.0
-                self.bracket_gain = sign * min(max(abs(gain), 0.2), 5.0)
+                gain = sign * min(max(abs(gain), 0.2), 5.0)
+                if sign * self.bracket_gain > 0:  # same sign: halfway, in log scale
+                    gain = sign * math.sqrt(abs(gain * self.bracket_gain))
+                self.bracket_gain = gain
         beta = float(w @ (err * self._scale))
         # Below the dead band a loop costs more error than it removes: first order only.
         wanted = beta / self.bracket_gain if abs(beta) > self.bracket_dead_band else 0.0

@@ -51,7 +51,8 @@ def plot_move(result, path: Path, title: str = "") -> Path:
     ax[1, 0].plot(t, np.degrees(s["s1"]), label="s1 = e_theta (deg)")
     ax[1, 0].plot(t, s["s2"] * 1e3, label="s2 (mm)")
     ax[1, 0].plot(t, s["s3"] * 1e3, label="s3 = e_x (mm)")
-    ax[1, 0].set(xlabel="t (s)", title="sliding surfaces")
+    shooting = result.config.controller == "shooting"
+    ax[1, 0].set(xlabel="t (s)", title="errors e_theta, e_y, e_x" if shooting else "sliding surfaces")
     ax[1, 0].legend(fontsize=8)
     err = np.abs(np.vstack([(target.x - s["x"]) * 1e6, (target.y - s["y"]) * 1e6,
                             np.degrees(target.theta - s["theta"]) * 1e3]))
@@ -60,7 +61,11 @@ def plot_move(result, path: Path, title: str = "") -> Path:
     ax[1, 1].set(xlabel="t (s)", title="tracking errors")
     ax[1, 1].legend(fontsize=8)
     ax[1, 2].step(t, s["step"], where="post")
-    ax[1, 2].set(xlabel="t (s)", ylabel="step", yticks=[1, 2, 3], title="active step")
+    if shooting:
+        ax[1, 2].set(xlabel="t (s)", ylabel="phase", yticks=[1, 2], yticklabels=["measure", "move"],
+                     title="phase")
+    else:
+        ax[1, 2].set(xlabel="t (s)", ylabel="step", yticks=[1, 2, 3], title="active step")
     fig.suptitle(title or f"{result.config.plant} plant, {result.config.model} model: {result.reason}")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -87,7 +92,9 @@ def reproduce_fig7(out_dir: Path, line: str = "contour", controller: str = "slid
     print(f"final error [{e[0]:+.4f} um, {e[1]:+.4f} um, {e[2]:+.6f} deg]; {s['reason']}; "
           f"settled at {s['settle_time_s']:.2f} s")
     out_dir.mkdir(parents=True, exist_ok=True)
-    png = plot_move(result, out_dir / "fig7.png", "Fig. 7: kinematic simulation, paper model")
+    who = "three-step sliding mode" if controller == "sliding_mode" else "iterative shooting"
+    png = plot_move(result, out_dir / "fig7.png",
+                    f"Fig. 7: kinematic simulation, paper model, {who}: {result.reason}")
     (out_dir / "fig7.json").write_text(json.dumps(s, indent=2, default=float))
     print(f"written: {png}, {out_dir / 'fig7.json'}")
     return 0 if result.converged else 1
