@@ -54,8 +54,9 @@ def test_kinematic_plant_reaches_the_target_within_10_nm_and_1e_4_deg(target, mo
     assert np.abs(err[:2]).max() < 10e-9 and abs(math.degrees(err[2])) < 1e-4
 
 
-@pytest.mark.parametrize("target_um_deg", [(100, 100, -10), (100, -50, 1), (-100, 100, 0)],
-                         ids=["exp3", "one_degree", "exp1"])
+@pytest.mark.parametrize("target_um_deg", [(100, 100, -10), (100, -50, 1), (-100, 100, 0),
+                                           (-800, 600, -3), (1000, -500, 2)],
+                         ids=["exp3", "one_degree", "exp1", "mm_minus_3_deg", "mm_plus_2_deg"])
 def test_twin_reaches_the_target_by_ground_truth(target_um_deg):
     """Default twin (friction, sensors, start jitter): within 0.5 um and 0.02 deg."""
     config = MoveConfig(target=Pose.from_user(*target_um_deg), controller="shooting",
