@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_twin.geometry import Pose, guide_positions, observe, tips_from_pose
-from stage_twin.kinematics import PassiveModel, pose_rate, tip_map
+from stage_twin.kinematics import PassiveModel, integrate_pose, tip_map
 from stage_twin.params import GEOMETRY, StageGeometry
 from stage_twin.sensors import Measurement
 
@@ -50,18 +50,9 @@ MEASURE, MOVE = 1, 2
 
 def _segment(model: PassiveModel, pose: np.ndarray, d: np.ndarray, g: StageGeometry) -> np.ndarray:
     """End pose after the tips move by d = [dx_Q, dy_P] [m] at a constant ratio
-    (RK4 in the path parameter, one substep per 0.5 mm of tip travel, at least 2)."""
+    (RK4, one substep per 0.5 mm of tip travel, at least 2)."""
     n = max(2, math.ceil(float(np.max(np.abs(d))) / 0.5e-3))
-    f = lambda p: pose_rate(model, Pose(*p), d, g=g)
-    h = 1.0 / n
-    p = pose
-    for _ in range(n):
-        k1 = f(p)
-        k2 = f(p + h / 2 * k1)
-        k3 = f(p + h / 2 * k2)
-        k4 = f(p + h * k3)
-        p = p + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return p
+    return integrate_pose(model, pose, d, 1.0, n, g)
 
 
 def roll_out(model: PassiveModel, start: np.ndarray, moves: np.ndarray,

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from stage_twin.geometry import (Pose, Tips, alpha_of_pose, body_to_world, check_reachable,
+from stage_twin.geometry import (Pose, alpha_of_pose, body_to_world, check_reachable,
                                  guide_positions, observe, points_of_pose,
                                  rotation_body_to_world, tips_from_pose)
 from stage_twin.kinematics import tip_map

@@ -2,7 +2,6 @@
 
 import argparse
 import collections
-import dataclasses
 import json
 import math
 

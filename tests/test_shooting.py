@@ -10,7 +10,7 @@ import pytest
 from controllers import ShootingController
 from controllers.shooting import limit_excess, plan_moves, roll_out
 from stage_twin.geometry import Pose
-from stage_twin.kinematics import PaperModel, PhysicalModel
+from stage_twin.kinematics import PhysicalModel
 from stage_twin.loop import MoveConfig, run_move
 from stage_twin.params import FrictionParams, ServoParams, TwinParams
 

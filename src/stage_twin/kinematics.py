@@ -51,6 +51,7 @@ __all__ = [
     "MODEL_NAMES",
     "tip_map",
     "pose_rate",
+    "integrate_pose",
     "state_rate",
     "paper_eq6_theta_rate",
     "vector_fields",
@@ -163,6 +164,24 @@ def pose_rate(model: PassiveModel, pose: Pose, u, alpha: float | None = None,
     a, b = tip_map(pose, g)
     v = a @ u + b * thetadot
     return np.array([v[0], v[1], thetadot])
+
+
+def integrate_pose(model: PassiveModel, pose: np.ndarray, u, duration: float, substeps: int,
+                   g: StageGeometry = GEOMETRY) -> np.ndarray:
+    """[x, y, theta] after holding tip velocities u [m/s] for ``duration`` [s]
+    (Eq. 5 + the model), classic RK4 in ``substeps`` equal steps. The model is
+    driftless, so u = d / 1 s over 1 s is the path of a tip displacement d."""
+    u = np.asarray(u, float)
+    f = lambda p: pose_rate(model, Pose(*p), u, g=g)
+    h = duration / substeps
+    p = np.asarray(pose, float)
+    for _ in range(substeps):
+        k1 = f(p)
+        k2 = f(p + h / 2 * k1)
+        k3 = f(p + h / 2 * k2)
+        k4 = f(p + h * k3)
+        p = p + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return p
 
 
 def state_rate(model: PassiveModel, state, u, g: StageGeometry = GEOMETRY) -> np.ndarray:

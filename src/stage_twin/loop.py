@@ -22,7 +22,7 @@ import numpy as np
 from controllers import CONTROLLER_NAMES, Gains, ShootingController, SlidingModeController, Tolerances
 
 from .geometry import Pose, check_reachable, guide_positions, limit_violation, tips_from_pose
-from .kinematics import MODEL_NAMES, SLIDING_LINES, PassiveModel, make_model, pose_rate
+from .kinematics import MODEL_NAMES, SLIDING_LINES, PassiveModel, integrate_pose, make_model
 from .params import ParameterError, TwinParams
 from .sensors import Sensors, SensorRangeError
 from .twin import SimulationError, Twin, TruthSample
@@ -168,18 +168,8 @@ class KinematicPlant:
         return Pose(*map(float, self._pose))
 
     def step(self, u) -> None:
-        u = np.asarray(u, float)
-        f = lambda p: pose_rate(self.model, Pose(*p), u, g=self.params.geometry)
-        n = 4
-        h = self.params.control_period / n
-        p = self._pose
-        for _ in range(n):
-            k1 = f(p)
-            k2 = f(p + h / 2 * k1)
-            k3 = f(p + h / 2 * k2)
-            k4 = f(p + h * k3)
-            p = p + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        self._pose = p
+        self._pose = integrate_pose(self.model, self._pose, u, self.params.control_period, 4,
+                                    self.params.geometry)
         self.sim_time += self.params.control_period
 
     def truth(self) -> TruthSample:

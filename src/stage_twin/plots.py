@@ -142,7 +142,7 @@ def reproduce_fig4(out_dir: Path) -> int:
     a_pts, t_pts = [], []
     for th in thetas:
         alpha = math.pi / 4 - th  # tips at home: theta + alpha = 45 deg
-        x_pb, y_qb = pq * math.cos(alpha), pq * math.sin(alpha)
+        x_pb = pq * math.cos(alpha)
         pose = Pose(g.d_x + x_pb * math.cos(th), x_pb * math.sin(th), th)  # Table I with y_P = 0
         p = points_of_pose(pose)
         a_pts.append(p["A"] - p["M"])

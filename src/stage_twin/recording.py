@@ -262,14 +262,13 @@ class RerunRecorder:
         self._time(0, 0.0)
         t = config.target.to_user()
         self._log_text(f"start: target [{t[0]:.3f} um, {t[1]:.3f} um, {t[2]:.5f} deg], "
-                       f"plant {config.plant}, model {config.model}, seed {seed}", "INFO")
+                       f"controller {config.controller}, plant {config.plant}, model {config.model}, "
+                       f"seed {seed}", "INFO")
 
     def tick(self, sample: dict[str, float], plant: Any) -> None:
-        import rerun as rr
-
         from .geometry import Pose, alpha_of_pose
 
-        s, log = sample, self.stream.log
+        s = sample
         i = self._tick
         self._tick += 1
         self._last_plant = plant
