@@ -11,12 +11,20 @@ controller plans.
 How: stand still for ``average_ticks`` ticks and average the observed pose
 (Table I). If it is outside ``tolerance``, plan ``segments`` constant tip
 displacements d_k that take the controller's kinematic model (Eq. 5 with
-the model's G_theta) from that pose exactly to the target with the least
-tip travel: Gauss-Newton on the three end-pose equations, each step the
+the model's G_theta) from that pose exactly to the target with little tip
+travel: Gauss-Newton on the three end-pose equations, each step the
 least-norm solution of the linearised equations (theta weighted by D_y).
 Move the plan at ``speed`` and plan again. A round leaves only the error
 that the model did not predict, so on a plant close to the model the error
 shrinks by the mismatch factor every round.
+
+Along the bracket direction the twin with dry guide friction can answer a
+loop of the tips with the opposite sign to the model (``docs/controller.md``),
+which would make the rounds diverge. So each round also measures the bracket
+gain (plant / model along that direction) and the next round aims at the
+bracket error divided by it; bracket errors under ``bracket_dead_band`` are
+left alone, because the loop they need costs more first-order error than
+they are worth.
 
 Chosen defaults: 6 segments (enough for one loop of the tips); tip speed
 2 mm/s (1/10 of the PZT limit, so the twin's servos follow closely);
@@ -35,14 +43,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stage_twin.geometry import Pose, guide_positions, observe, tips_from_pose
+from stage_twin.geometry import Pose, limit_excess, observe
 from stage_twin.kinematics import PassiveModel, integrate_pose, tip_map
 from stage_twin.params import GEOMETRY, StageGeometry
 from stage_twin.sensors import Measurement
 
 from .base import StepStatus
 
-__all__ = ["ShootingController", "plan_moves", "roll_out", "limit_excess"]
+__all__ = ["ShootingController", "plan_moves", "roll_out"]
 
 MEASURE, MOVE = 1, 2
 """The controller's phases, reported as ``StepStatus.step``."""
@@ -64,17 +72,6 @@ def roll_out(model: PassiveModel, start: np.ndarray, moves: np.ndarray,
     return poses
 
 
-def limit_excess(pose: np.ndarray, g: StageGeometry = GEOMETRY, margin: float = 0.0) -> np.ndarray:
-    """How far [m] the PZTs (x_Q, y_P) and carriages (x_P^B, y_Q^B) at ``pose``
-    are beyond their ranges shrunk by ``margin`` (0 inside), shape (4,)."""
-    p = Pose(*pose)
-    tips = tips_from_pose(p, g)
-    values = np.array([tips.x_q, tips.y_p, *guide_positions(p, g)])
-    lo = np.array([g.pzt_range[0]] * 2 + [g.guide_travel[0]] * 2) + margin
-    hi = np.array([g.pzt_range[1]] * 2 + [g.guide_travel[1]] * 2) - margin
-    return np.maximum(values - hi, 0.0) + np.maximum(lo - values, 0.0)
-
-
 def plan_moves(model: PassiveModel, start: Pose, target: Pose, segments: int = 6,
                g: StageGeometry = GEOMETRY, iterations: int = 30, phase: float = 0.0,
                keep_clear: float = 2e-3) -> tuple[np.ndarray, float]:
@@ -89,7 +86,7 @@ def plan_moves(model: PassiveModel, start: Pose, target: Pose, segments: int = 6
     p0, goal = start.as_array(), target.as_array()
 
     def residual(poses: list[np.ndarray]) -> np.ndarray:
-        excess = [limit_excess(p, g, keep_clear) for p in poses[1:]]
+        excess = [limit_excess(Pose(*p), g, keep_clear) for p in poses[1:]]
         return np.concatenate([(poses[-1] - goal) * scale, *excess])
 
     def residual_and_jacobian(moves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -253,6 +250,7 @@ class ShootingController:
             if miss > max(1e-9, 0.05 * error):
                 continue
             poses = roll_out(self.model, start.as_array(), moves, self.geometry)
-            if not any(limit_excess(p, self.geometry, self.limit_margin).any() for p in poses):
+            if not any(limit_excess(Pose(*p), self.geometry, self.limit_margin).any()
+                       for p in poses):
                 return moves
         return None

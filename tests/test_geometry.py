@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from stage_twin.geometry import (Pose, alpha_of_pose, body_to_world, check_reachable,
-                                 guide_positions, observe, points_of_pose,
+                                 guide_positions, limit_excess, observe, points_of_pose,
                                  rotation_body_to_world, tips_from_pose)
 from stage_twin.kinematics import tip_map
 from stage_twin.params import GEOMETRY as G, ParameterError
@@ -188,3 +188,13 @@ def test_workspace_matches_the_papers_32_mm_at_10_deg():
         side = centred_workspace(math.radians(deg))
         assert side == pytest.approx(32e-3, abs=0.5e-3)
     assert centred_workspace(0.0) == pytest.approx(33.8e-3, abs=0.3e-3)
+
+
+def test_limit_excess_is_zero_inside_and_the_distance_outside():
+    assert not limit_excess(Pose(0.0, 0.0, 0.0)).any()
+    # 63.9 mm of guide travel at most: x_P^B = X_O / cos(theta) = 64.41 mm + 1 mm
+    g = G
+    far = Pose(g.d_x + g.guide_travel[1] + 1e-3, 0.0, 0.0)
+    excess = limit_excess(far)
+    assert excess[2] == pytest.approx(1e-3, rel=1e-9)
+    assert limit_excess(far, margin=0.5e-3)[2] == pytest.approx(1.5e-3, rel=1e-9)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from controllers import ShootingController
-from controllers.shooting import limit_excess, plan_moves, roll_out
-from stage_twin.geometry import Pose
+from controllers.shooting import plan_moves, roll_out
+from stage_twin.geometry import Pose, limit_excess
 from stage_twin.kinematics import PhysicalModel
 from stage_twin.loop import MoveConfig, run_move
 from stage_twin.params import FrictionParams, ServoParams, TwinParams
@@ -26,7 +26,7 @@ def test_a_plan_takes_the_model_exactly_to_the_target_and_keeps_clear_of_the_end
     assert miss < 1e-12
     assert np.abs(end - target.as_array()).max() < 1e-12
     for pose in roll_out(model, np.zeros(3), moves):
-        assert not limit_excess(pose, margin=2e-3 - 1e-9).any()
+        assert not limit_excess(Pose(*pose), margin=2e-3 - 1e-9).any()
 
 
 def test_a_translation_plan_is_nearly_a_straight_move():

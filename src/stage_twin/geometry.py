@@ -44,6 +44,7 @@ __all__ = [
     "guide_positions",
     "alpha_of_pose",
     "observe",
+    "limit_excess",
     "points_of_pose",
     "check_reachable",
     "limit_violation",
@@ -163,21 +164,30 @@ def points_of_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> dict[str, np.ndar
     }
 
 
+def _hardware(tips: Tips, x_pb: float, y_qb: float, g: StageGeometry):
+    """(name, value, range, what) of each hardware-limited coordinate [m]."""
+    return (("PZT1 x_Q", tips.x_q, g.pzt_range, "stroke"),
+            ("PZT2 y_P", tips.y_p, g.pzt_range, "stroke"),
+            ("carriage x_P^B", x_pb, g.guide_travel, "guide travel"),
+            ("carriage y_Q^B", y_qb, g.guide_travel, "guide travel"))
+
+
 def limit_violation(tips: Tips, x_pb: float, y_qb: float, g: StageGeometry = GEOMETRY,
                     margin: float = 0.0) -> str | None:
     """Which hardware limit the tip positions and carriage positions [m]
     violate (PZT strokes, guide ends), or None. ``margin`` [m] shrinks each range."""
-    lo, hi = g.pzt_range
-    for name, v in (("PZT1 x_Q", tips.x_q), ("PZT2 y_P", tips.y_p)):
+    for name, v, (lo, hi), what in _hardware(tips, x_pb, y_qb, g):
         if not lo + margin <= v <= hi - margin:
-            return (f"{name} = {v * 1e3:.3f} mm, outside the stroke "
+            return (f"{name} = {v * 1e3:.3f} mm, outside the {what} "
                     f"[{(lo + margin) * 1e3:.3f}, {(hi - margin) * 1e3:.3f}] mm")
-    glo, ghi = g.guide_travel
-    for name, v in (("carriage x_P^B", x_pb), ("carriage y_Q^B", y_qb)):
-        if not glo + margin <= v <= ghi - margin:
-            return (f"{name} = {v * 1e3:.3f} mm, outside the guide travel "
-                    f"[{(glo + margin) * 1e3:.3f}, {(ghi - margin) * 1e3:.3f}] mm")
     return None
+
+
+def limit_excess(pose: Pose, g: StageGeometry = GEOMETRY, margin: float = 0.0) -> np.ndarray:
+    """How far [m] x_Q, y_P, x_P^B and y_Q^B at ``pose`` are beyond their
+    ranges shrunk by ``margin`` (0 inside), shape (4,)."""
+    return np.array([max(v - (hi - margin), (lo + margin) - v, 0.0) for _, v, (lo, hi), _ in
+                     _hardware(tips_from_pose(pose, g), *guide_positions(pose, g), g)])
 
 
 def check_reachable(pose: Pose, g: StageGeometry = GEOMETRY, margin: float = 0.0) -> None:
