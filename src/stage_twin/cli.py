@@ -15,7 +15,10 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from controllers import CONTROLLER_NAMES
+
 from .geometry import Pose
+from .kinematics import MODEL_NAMES, SLIDING_LINES
 from .params import ParameterError
 from .twin import ModelError
 
@@ -56,14 +59,14 @@ def _positive_int(text: str) -> int:
 
 
 def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
-    p.add_argument("--controller", choices=("sliding_mode", "shooting"), default="sliding_mode",
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="sliding_mode",
                    help="the paper's three-step sliding-mode controller (default) or iterative "
                         "shooting, which also places theta exactly (not the paper's; "
                         "docs/controller.md)")
-    p.add_argument("--model", choices=("paper", "physical"), default=default,
+    p.add_argument("--model", choices=MODEL_NAMES, default=default,
                    help="passive-DOF model inside the controller: Eq. 13 as printed "
                         f"('paper') or the zero-momentum model ('physical'); default {default}")
-    p.add_argument("--line", choices=("contour", "tangent"), default="contour",
+    p.add_argument("--line", choices=SLIDING_LINES, default="contour",
                    help="sliding line of step 2-3: the J_c = J_d contour of Eq. 24 as the paper "
                         "defines it ('contour', default) or the thetadot = 0 direction J_d at the "
                         "target ('tangent')")
@@ -117,7 +120,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=_positive_int, default=2, help="worker processes")
     sw.add_argument("--out", type=Path, default=Path("runs") / "sweep")
     sw.add_argument("--max-time", type=_finite, default=120.0, help="simulated-time limit [s]")
-    sw.add_argument("--controller", choices=("sliding_mode", "shooting"), default="sliding_mode")
+    sw.add_argument("--controller", choices=CONTROLLER_NAMES, default="sliding_mode")
 
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument("--out", type=Path, default=Path("runs") / "mismatch",
