@@ -39,12 +39,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from stage_twin.geometry import Pose, limit_excess, observe
-from stage_twin.kinematics import PassiveModel, integrate_pose, tip_map
+from stage_twin.kinematics import PassiveModel, integrate_pose, rate_matrix
 from stage_twin.params import GEOMETRY, StageGeometry
 from stage_twin.sensors import Measurement
 
@@ -155,8 +155,6 @@ class ShootingController:
     along the bracket direction [m] (below, sensor noise dominates)."""
     bracket_gain: float = 1.0
     """Plant / model response along the bracket direction, learned each round."""
-    rounds: list[dict] = field(default_factory=list)
-    """One entry per plan: time, averaged error and plan size (for reports)."""
 
     def __post_init__(self) -> None:
         self.slope = float("nan")  # no sliding line
@@ -171,10 +169,13 @@ class ShootingController:
         self.target = target
         self._queue: deque[np.ndarray] = deque()  # tip velocities still to send [m/s]
         self._readings: list[np.ndarray] = []
-        self.rounds = []
         self.bracket_gain = 1.0
         self._last: tuple[np.ndarray, np.ndarray] | None = None
         self._scale = np.array([1.0, 1.0, self.geometry.d_y])
+        # Unit normal (x, y, D_y theta) of the plane of first-order motions at the target.
+        f = rate_matrix(self.model, target, self.geometry) * self._scale[:, None]
+        w = np.cross(f[:, 0], f[:, 1])
+        self._bracket = w / np.linalg.norm(w)
 
     def update(self, measurement: Measurement, t: float) -> np.ndarray:
         if self.target is None:
@@ -200,8 +201,6 @@ class ShootingController:
         aim = self._aim(err)
         moves = self._feasible_plan(mean, Pose(*(mean.as_array() + aim)),
                                     float(np.linalg.norm(aim * self._scale)))
-        self.rounds.append({"t": t, "error": err.tolist(), "bracket_gain": self.bracket_gain,
-                            "travel": float(np.abs(moves).sum()) if moves is not None else 0.0})
         self._last = (err, aim) if moves is not None else None
         if moves is None:
             return np.zeros(2)  # no plan within the limits: stand still (the loop times out)
@@ -214,7 +213,7 @@ class ShootingController:
     def _aim(self, err: np.ndarray) -> np.ndarray:
         """The correction to plan for: ``err``, with its bracket component
         divided by the gain the last round showed (module doc)."""
-        w = self._bracket_direction()
+        w = self._bracket
         if self._last is not None:
             before, aimed = self._last
             intended = float(w @ (aimed * self._scale))
@@ -230,15 +229,6 @@ class ShootingController:
         # Below the dead band a loop costs more error than it removes: first order only.
         wanted = beta / self.bracket_gain if abs(beta) > self.bracket_dead_band else 0.0
         return err + (wanted - beta) * w / self._scale
-
-    def _bracket_direction(self) -> np.ndarray:
-        """Unit normal (x, y, D_y theta) of the plane of first-order motions at the target."""
-        pose = self.target
-        g = self.model.theta_gains(pose)
-        a, b = tip_map(pose, self.geometry)
-        f = np.vstack([a + np.outer(b, g), g]) * self._scale[:, None]
-        w = np.cross(f[:, 0], f[:, 1])
-        return w / np.linalg.norm(w)
 
     def _feasible_plan(self, start: Pose, goal: Pose, error: float) -> np.ndarray | None:
         """The first plan, over a few starting loops, that keeps to the limits and

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_twin.geometry import Pose, observe
-from stage_twin.kinematics import PassiveModel, sliding_slope, tip_map
+from stage_twin.kinematics import PassiveModel, rate_matrix, sliding_slope
 from stage_twin.params import GEOMETRY, StageGeometry
 from stage_twin.sensors import Measurement
 
@@ -142,9 +142,8 @@ class SlidingModeController:
 
     def command(self, pose: Pose, step: int, s1: float, s2: float, s3: float) -> np.ndarray:
         """The reaching law of ``step`` at ``pose`` (module doc) [m/s]."""
-        g = self.model.theta_gains(pose)
-        a, b = tip_map(pose, self.geometry)
-        f = np.vstack([a + np.outer(b, g), g])  # rows xdot, ydot, thetadot per unit u
+        f = rate_matrix(self.model, pose, self.geometry)  # rows xdot, ydot, thetadot per unit u
+        g = f[2]
         k_rot = Gains.value(self.gains.rot, s1) * MM
         if step == 1:
             u = math.copysign(1.0, g.sum()) * k_rot * np.sign(s1) * np.ones(2)

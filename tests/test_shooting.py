@@ -72,7 +72,7 @@ def test_the_bracket_gain_is_learned_from_the_last_round():
     plan meant, the next plan aims 1 / -0.6 times the bracket error."""
     ctl = ShootingController(PhysicalModel())
     ctl.reset(Pose.from_user(0, 0, 1))
-    w = ctl._bracket_direction() / ctl._scale
+    w = ctl._bracket / ctl._scale
     first = 2e-6 * w / np.linalg.norm(w * ctl._scale)
     aim = ctl._aim(first)
     assert np.allclose(aim, first)  # gain 1 to start with

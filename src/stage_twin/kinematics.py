@@ -52,6 +52,7 @@ __all__ = [
     "tip_map",
     "pose_rate",
     "integrate_pose",
+    "rate_matrix",
     "state_rate",
     "paper_eq6_theta_rate",
     "vector_fields",
@@ -164,6 +165,14 @@ def pose_rate(model: PassiveModel, pose: Pose, u, alpha: float | None = None,
     a, b = tip_map(pose, g)
     v = a @ u + b * thetadot
     return np.array([v[0], v[1], thetadot])
+
+
+def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> np.ndarray:
+    """F (3x2): [xdot_O, ydot_O, thetadot] = F u, i.e. [[A + b G_theta], [G_theta]]
+    with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m]."""
+    gains = model.theta_gains(pose)
+    a, b = tip_map(pose, g)
+    return np.vstack([a + np.outer(b, gains), gains])
 
 
 def integrate_pose(model: PassiveModel, pose: np.ndarray, u, duration: float, substeps: int,
