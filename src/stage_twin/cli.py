@@ -58,11 +58,15 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
+def _add_controller(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default="sliding_mode",
                    help="the paper's three-step sliding-mode controller (default) or iterative "
                         "shooting, which also places theta exactly (not the paper's; "
                         "docs/controller.md)")
+
+
+def _add_model(p: argparse.ArgumentParser, default: str = "physical") -> None:
+    _add_controller(p)
     p.add_argument("--model", choices=MODEL_NAMES, default=default,
                    help="passive-DOF model inside the controller: Eq. 13 as printed "
                         f"('paper') or the zero-momentum model ('physical'); default {default}")
@@ -120,7 +124,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=_positive_int, default=2, help="worker processes")
     sw.add_argument("--out", type=Path, default=Path("runs") / "sweep")
     sw.add_argument("--max-time", type=_finite, default=120.0, help="simulated-time limit [s]")
-    sw.add_argument("--controller", choices=CONTROLLER_NAMES, default="sliding_mode")
+    _add_controller(sw)
 
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument("--out", type=Path, default=Path("runs") / "mismatch",

@@ -69,29 +69,29 @@ def load_experiment(name_or_path: str) -> ExperimentSpec:
 
 def trial_config(spec: ExperimentSpec, model: str | None = None,
                  twin: TwinParams | None = None, max_time: float = 120.0,
-                 line: str = "contour", controller: str = "sliding_mode") -> MoveConfig:
-    """The MoveConfig of one trial of ``spec`` (``controller`` and its ``line``: see MoveConfig)."""
+                 **options: Any) -> MoveConfig:
+    """The MoveConfig of one trial of ``spec``; ``options`` are further
+    MoveConfig fields (e.g. ``controller``, ``line``)."""
     twin = twin or TwinParams()
     if spec.plant == "kinematic":
         twin = dataclasses.replace(twin, sensors=twin.sensors.ideal())
-    return MoveConfig(target=spec.target, model=model or spec.model, controller=controller,
-                      line=line,
-                      plant=spec.plant, twin=twin,
+    return MoveConfig(target=spec.target, model=model or spec.model, plant=spec.plant, twin=twin,
                       start_jitter=START_JITTER if spec.plant == "twin" else (0.0, 0.0),
-                      max_time=max_time)
+                      max_time=max_time, **options)
 
 
 def run_experiment(spec: ExperimentSpec, trials: int | None = None, seed: int = 0,
                    model: str | None = None, twin: TwinParams | None = None,
-                   max_time: float = 120.0, line: str = "contour",
-                   controller: str = "sliding_mode",
+                   max_time: float = 120.0,
                    recorder_factory: Callable[[int], Any] | None = None,
-                   progress: Callable[[MoveResult], None] | None = None) -> list[MoveResult]:
-    """Run the trials of ``spec``; trial i uses the i-th child of SeedSequence(seed)."""
+                   progress: Callable[[MoveResult], None] | None = None,
+                   **options: Any) -> list[MoveResult]:
+    """Run the trials of ``spec``; trial i uses the i-th child of SeedSequence(seed).
+    ``options``: further MoveConfig fields, as in ``trial_config``."""
     n = spec.trials if trials is None else trials
     if n < 1:
         raise ParameterError(f"trials = {n} must be >= 1")
-    config = trial_config(spec, model, twin, max_time, line, controller)
+    config = trial_config(spec, model, twin, max_time, **options)
     seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
     results = []
     for i, s in enumerate(seeds):

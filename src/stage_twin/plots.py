@@ -74,25 +74,26 @@ def plot_move(result, path: Path, title: str = "") -> Path:
     return path
 
 
-def reproduce_fig7(out_dir: Path, line: str = "contour", controller: str = "sliding_mode") -> int:
+def reproduce_fig7(out_dir: Path, **options) -> int:
     """Fig. 7: the paper model on itself (kinematic plant) from home to
     [1 mm, 2 mm, 1 deg] at 100 Hz; prints the slope a, writes plots and JSON.
-    ``controller`` and ``line``: as in ``MoveConfig``."""
+    ``options``: MoveConfig fields such as ``controller`` and ``line``."""
     from .experiments import load_experiment, trial_config
     from .loop import run_move
 
     spec = load_experiment("fig7")
-    result = run_move(trial_config(spec, max_time=120.0, line=line, controller=controller))
+    result = run_move(trial_config(spec, max_time=120.0, **options))
+    config = result.config
     s = result.summary()
     e = s["error_true"]
-    how = "J_c contour through the target, Eq. 24" if line == "contour" else "J_d, Eq. 23"
-    if controller == "sliding_mode":
+    if config.controller == "sliding_mode":
+        how = "J_c contour through the target, Eq. 24" if config.line == "contour" else "J_d, Eq. 23"
         print(f"slope of the sliding line a = {result.slope:.4f} ({how}; the paper "
               f"prints {spec.paper.get('paper_slope', float('nan'))})")
     print(f"final error [{e[0]:+.4f} um, {e[1]:+.4f} um, {e[2]:+.6f} deg]; {s['reason']}; "
           f"settled at {s['settle_time_s']:.2f} s")
     out_dir.mkdir(parents=True, exist_ok=True)
-    who = "three-step sliding mode" if controller == "sliding_mode" else "iterative shooting"
+    who = "three-step sliding mode" if config.controller == "sliding_mode" else "iterative shooting"
     png = plot_move(result, out_dir / "fig7.png",
                     f"Fig. 7: kinematic simulation, paper model, {who}: {result.reason}")
     (out_dir / "fig7.json").write_text(json.dumps(s, indent=2, default=float))
