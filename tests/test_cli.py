@@ -131,3 +131,29 @@ def test_a_twin_parameter_reaches_the_run(capsys):
     main([*base, "--param", "friction.model=none"])
     frictionless = json.loads(capsys.readouterr().out)["true"]
     assert frictionless != pytest.approx(nominal, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_reproduce_all_writes_every_figure(tmp_path, monkeypatch, capsys):
+    """The issue's command end to end, cut short: one trial per experiment and
+    1 s of simulated time (the moves time out; the figures still draw), so
+    what ``reproduce all`` hands its parts (recording flags, defaults) is
+    what a user's run gets."""
+    from stage_twin import cli
+    from stage_twin.loop import MoveConfig
+
+    monkeypatch.setattr(MoveConfig, "max_time", 1.5)
+    out = tmp_path / "paper"
+    assert main(["reproduce", "all", "--out", str(out), "--trials", "1", "--workers", "1"]) == 0
+    lines = (out / "reproduce_all.txt").read_text().splitlines()
+    names = ["table2", *cli.FIGURES, *cli.RUN_FIGURES]
+    assert [line.split(":")[0] for line in lines] == names
+    for name in names[1:]:
+        assert list((out / name).rglob("*.png")), name
+    assert (out / "fig7" / "fig7.png").is_file()
+    assert "NOT ALL" in (out / "table2" / "table2.txt").read_text()
+    # A run figure on its own runs the Table II it reads first.
+    alone = tmp_path / "alone"
+    assert main(["reproduce", "fig11", "--out", str(alone), "--workers", "1"]) == 0
+    assert (alone / "fig11" / "fig11.png").is_file()
+    assert (alone / "table2" / "shooting" / "exp3" / "paths.parquet").is_file()

@@ -591,26 +591,30 @@ def _reproduce_table2(args: argparse.Namespace, out: Path) -> list[dict[str, Any
     return summaries
 
 
+def _paper_runs() -> dict[str, Any]:
+    """The trial flags of the runs ``reproduce all`` and the run figures make: every
+    controller with its defaults, the nominal twin, no recording."""
+    return {
+        "controller": None,
+        "line": None,
+        "model": None,
+        "max_time": MoveConfig.max_time,
+        "save": None,
+        "connect": None,
+        "serve": False,
+        "microscope_hz": None,
+        "profile": "nominal",
+        "param": None,
+    }
+
+
 def _table2_runs(args: argparse.Namespace, out: Path) -> dict[str, list[Path]]:
     """Result folders of Table II per controller, running what is missing."""
     folders = {c: [out / "table2" / c / e for e in TABLE2] for c in registry.names()}
     if not all((f / "paths.parquet").is_file() for fs in folders.values() for f in fs):
         print(f"no Table II runs in {out / 'table2'}: running them first", flush=True)
-        defaults = {
-            "trials": None,
-            "seed": 0,
-            "max_time": MoveConfig.max_time,
-            "line": None,
-            "model": None,
-            "save": None,
-            "connect": None,
-            "serve": False,
-            "microscope_hz": 10.0,
-            "controller": None,
-            "profile": "nominal",
-            "param": None,
-        }
-        _reproduce_table2(argparse.Namespace(**{**defaults, **vars(args)}), out / "table2")
+        defaults = {"trials": None, "seed": 0}
+        _reproduce_table2(argparse.Namespace(**{**defaults, **vars(args), **_paper_runs()}), out / "table2")
     return folders
 
 
@@ -658,21 +662,7 @@ def _reproduce_figure(name: str, out: Path, args: argparse.Namespace) -> str:
 
 def _reproduce_all(args: argparse.Namespace) -> int:
     """Table II (every controller), Fig. 7 (every controller), then every figure."""
-    full = argparse.Namespace(
-        **{
-            **vars(args),
-            "controller": None,
-            "line": None,
-            "model": None,
-            "max_time": MoveConfig.max_time,
-            "save": None,
-            "connect": None,
-            "serve": False,
-            "microscope_hz": 10.0,
-            "profile": "nominal",
-            "param": None,
-        }
-    )
+    full = argparse.Namespace(**{**vars(args), **_paper_runs()})
     summaries = _reproduce_table2(full, args.out / "table2")
     fig7 = _reproduce_fig7(full, args.out / "fig7")
     lines = [
