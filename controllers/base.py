@@ -10,6 +10,7 @@ units in ``UNITS`` so that recordings and plots can show them in um and deg.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
@@ -54,7 +55,13 @@ class Status:
 
     def signals(self) -> dict[str, float]:
         """The fields other than ``phase`` as {name: value} (SI)."""
-        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "phase"}
+        return {name: float(getattr(self, name)) for name in _signal_names(type(self))}
+
+
+@functools.cache
+def _signal_names(status_type: type) -> tuple[str, ...]:
+    """The fields of a status type other than ``phase`` (looked up once per type)."""
+    return tuple(f.name for f in dataclasses.fields(status_type) if f.name != "phase")
 
 
 class Config(Protocol):

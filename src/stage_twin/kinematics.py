@@ -198,7 +198,10 @@ def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) ->
     with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m]."""
     gains = model.theta_gains(pose)
     a, b = tip_map(pose, g)
-    return np.vstack([a + np.outer(b, gains), gains])
+    f = np.empty((3, 2))
+    f[:2] = a + b[:, None] * gains  # A + b G_theta (outer product)
+    f[2] = gains
+    return f
 
 
 def _rk4_step(f, p: np.ndarray, h) -> np.ndarray:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -397,6 +396,32 @@ def run_sequence(
     return results
 
 
+class _Window:
+    """The last ``size`` rows pushed (3-vectors), oldest first, and their mean
+    (what ``np.mean`` of a deque of them gives, bit for bit: the same rows
+    summed in the same order). Each row is stored twice, ``size`` apart, so
+    the window is always one contiguous slice: no copy per tick."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._rows = np.empty((2 * size, 3))
+        self._end = 0  # rows pushed so far
+        self.full = False
+
+    def push(self, row: np.ndarray) -> np.ndarray:
+        """Add ``row``; the mean of the window after it."""
+        i = self._end % self.size
+        self._rows[i] = self._rows[i + self.size] = row
+        self._end += 1
+        self.full = self._end >= self.size
+        return self.mean()
+
+    def mean(self) -> np.ndarray:
+        n = min(self._end, self.size)
+        start = self._end % self.size if self.full else 0
+        return np.add.reduce(self._rows[start : start + n], axis=0) / n
+
+
 def _drive(
     config: MoveConfig,
     seed: int,
@@ -414,18 +439,19 @@ def _drive(
     )
     controller = registry.build(config.controller, config.controller_config, context)
     controller.reset(config.target)
-    cols: dict[str, list[float]] = {k: [] for k in SAMPLE_FIELDS}
-    cols.update({f"ctl_{k}": [] for k in controller.status.signals()})
+    names = [*SAMPLE_FIELDS, *(f"ctl_{k}" for k in controller.status.signals())]
+    n_ticks = round(config.max_time / params.control_period)
+    rows = np.empty((n_ticks + 1, len(names)))  # one row per tick, the columns of ``names``
+    ticks = 0
     if recorder is not None:
         recorder.start(config, seed, plant)
 
     reason, outcome, converged, settle_since = "timeout", "timeout", False, math.nan
     target = config.target.as_array()
-    n_ticks = round(config.max_time / params.control_period)
     meas_pose = np.full(3, math.nan)
     last_valid = np.full(3, math.nan)  # the last valid estimate (the final one if the run ends invalid)
     window = max(1, round(config.hold_time / params.control_period))
-    errs: deque[np.ndarray] = deque(maxlen=window)  # the last hold_time of measured errors
+    errs = _Window(window)  # the last hold_time of measured errors
     band = config.settle_band
     invalid_ticks, fault_ticks = 0, max(1, round(config.fault_timeout / params.control_period))
     hold = np.zeros(2)
@@ -444,33 +470,34 @@ def _drive(
             estimate = observer.estimate(meas)
             u = controller.update(estimate, t) if estimate.valid else hold
             status = controller.status
-            meas_pose = estimate.pose.as_array()
+            pose, tips = estimate.pose, meas.tips
+            meas_pose = np.array((pose.x, pose.y, pose.theta))
             err = target - meas_pose
-            sample = dict(
-                t=t,
-                phase=status.phase,
-                valid=estimate.valid,
-                x=truth.pose.x,
-                y=truth.pose.y,
-                theta=truth.pose.theta,
-                x_meas=meas_pose[0],
-                y_meas=meas_pose[1],
-                theta_meas=meas_pose[2],
-                u1=u[0],
-                u2=u[1],
-                x_q=truth.tips.x_q,
-                y_p=truth.tips.y_p,
-                x_q_meas=meas.tips.x_q,
-                y_p_meas=meas.tips.y_p,
-                y_qb=truth.y_qb,
-                y_qb_meas=meas.y_qb,
-                loop_residual=truth.loop_residual,
-                **{f"ctl_{k}": v for k, v in status.signals().items()},
+            row = rows[ticks]  # in the order of SAMPLE_FIELDS
+            row[: len(SAMPLE_FIELDS)] = (
+                t,
+                status.phase,
+                estimate.valid,
+                truth.pose.x,
+                truth.pose.y,
+                truth.pose.theta,
+                pose.x,
+                pose.y,
+                pose.theta,
+                u[0],
+                u[1],
+                truth.tips.x_q,
+                truth.tips.y_p,
+                tips.x_q,
+                tips.y_p,
+                truth.y_qb,
+                meas.y_qb,
+                truth.loop_residual,
             )
-            for k, v in sample.items():
-                cols[k].append(float(v))
+            row[len(SAMPLE_FIELDS) :] = tuple(status.signals().values())
+            ticks += 1
             if recorder is not None:
-                recorder.tick(sample, status)
+                recorder.tick(dict(zip(names, row.tolist())), status)
             if not estimate.valid:
                 invalid_ticks += 1
                 if invalid_ticks >= fault_ticks:
@@ -480,11 +507,10 @@ def _drive(
                 continue
             invalid_ticks = 0
             last_valid = meas_pose
-            errs.append(err)
-            mean_err = np.mean(errs, axis=0)
+            mean_err = errs.push(err)
             jump = np.abs(err - mean_err)
             in_band = (
-                len(errs) >= window
+                errs.full
                 and abs(mean_err[0]) < band[0]
                 and abs(mean_err[1]) < band[0]
                 and abs(mean_err[2]) < band[1]
@@ -517,7 +543,7 @@ def _drive(
         reason, outcome = f"stopped: {exc}", "sensor_range"
     final_true = plant.pose().as_array()
     if converged:  # the measured pose, averaged like the settle test (else the last valid sample)
-        meas_pose = target - np.mean(errs, axis=0)
+        meas_pose = target - errs.mean()
     else:
         meas_pose = last_valid
     result = MoveResult(
@@ -532,7 +558,7 @@ def _drive(
         controller_info=controller.describe(),
         final_true=final_true,
         final_measured=meas_pose,
-        samples={k: np.asarray(v) for k, v in cols.items()},
+        samples={k: rows[:ticks, j].copy() for j, k in enumerate(names)},
         start_time=t0,
     )
     if recorder is not None:

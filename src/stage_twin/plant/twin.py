@@ -11,6 +11,7 @@ default and then leave the twin bit-identical. All physical quantities are SI.
 from __future__ import annotations
 
 import logging
+import math
 import xml.etree.ElementTree as ET
 from collections import deque
 from collections.abc import Callable
@@ -146,6 +147,8 @@ class Twin:
         self._ids()
         self._apply_params()
         self.data = mujoco.MjData(self.model)
+        self._checked = (math.nan, math.nan)
+        """(data.time, loop residual) of the last ``_check``."""
         ss = self.params.stick_slip
         self.drive: StickSlipDrive | None = None
         """The stick-slip drive, when ``TwinParams.stick_slip`` is on."""
@@ -163,6 +166,13 @@ class Twin:
         try:
             self._q = {j: m.jnt_qposadr[name(m, obj.mjOBJ_JOINT, j)] for j in JOINTS}
             self._v = {j: m.jnt_dofadr[name(m, obj.mjOBJ_JOINT, j)] for j in JOINTS}
+            self._truth_q = np.array(
+                [
+                    self._q[j]
+                    for j in ("stage_x", "stage_y", "stage_yaw", "pzt1_x", "pzt2_y", "guide_p", "guide_q")
+                ]
+            )
+            """qpos addresses of what ``truth`` reads, in its order."""
             self._sites = [
                 (name(m, obj.mjOBJ_SITE, a), name(m, obj.mjOBJ_SITE, b))
                 for a, b in (("tip_q", "carriage_q_hinge"), ("tip_p", "carriage_p_hinge"))
@@ -347,26 +357,31 @@ class Twin:
 
     def step(self, u: np.ndarray | tuple[float, float]) -> None:
         """Hold the tip velocities u = [u1, u2] [m/s] for one control period."""
-        u = np.asarray(u, float)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
+        try:
+            ok = len(u) == 2 and math.isfinite(u[0]) and math.isfinite(u[1])
+        except TypeError:  # not a pair of numbers
+            ok = False
+        if not ok:
             raise SimulationError(f"tip velocity command {u!r} is not two finite numbers")
         if self.drive is None:
             self.data.ctrl[:] = u
         else:
+            u = np.asarray(u, float)
             self.data.ctrl[:] = self.drive.command(u, self.data.act.copy(), self.tip_positions())
         _MUJOCO_WARNINGS.clear()
         mujoco.mj_step(self.model, self.data, nstep=self.params.substeps)
         self._check()
 
     def _check(self) -> None:
-        warn = self.data.warning
-        for i in range(len(warn)):
-            if warn[i].number > 0:
-                text = f": {_MUJOCO_WARNINGS[-1]}" if _MUJOCO_WARNINGS else ""
-                raise SimulationError(
-                    f"MuJoCo warning {mujoco.mjtWarning(i).name} at t = {self.data.time:.4f} s{text}"
-                )
+        counts = self.data.warning.number
+        if counts.any():
+            i = int(np.flatnonzero(counts)[0])
+            text = f": {_MUJOCO_WARNINGS[-1]}" if _MUJOCO_WARNINGS else ""
+            raise SimulationError(
+                f"MuJoCo warning {mujoco.mjtWarning(i).name} at t = {self.data.time:.4f} s{text}"
+            )
         res = self.loop_residual()
+        self._checked = (self.data.time, res)  # truth() at this state reads it from here
         if not res < LOOP_RESIDUAL_LIMIT:
             raise SimulationError(
                 f"loop closure opened by {res * 1e9:.1f} nm at t = {self.data.time:.4f} s "
@@ -381,7 +396,10 @@ class Twin:
     def loop_residual(self) -> float:
         """Largest gap of the loop closures [m] (hinge point to carriage)."""
         x = self.data.site_xpos
-        return max(float(np.linalg.norm(x[a] - x[b])) for a, b in self._sites)
+        (a, b), (c, e) = self._sites
+        gap_q, gap_p = x[a] - x[b], x[c] - x[e]
+        # sqrt(d . d): what np.linalg.norm computes, without its checks
+        return math.sqrt(max(float(gap_q @ gap_q), float(gap_p @ gap_p)))
 
     def tip_positions(self) -> np.ndarray:
         """[x_Q, y_P]: the PZT slider positions [m]."""
@@ -418,14 +436,19 @@ class Twin:
         return np.array([d[v["stage_x"]], d[v["stage_y"]], d[v["stage_yaw"]]])
 
     def truth(self) -> TruthSample:
-        q, d = self._q, self.data
+        d = self.data
+        checked_at, residual = self._checked
+        if checked_at != d.time:  # the state changed since the last step's check
+            residual = self.loop_residual()
+        x, y, theta, x_q, y_p, g_p, g_q = d.qpos[self._truth_q].tolist()
+        set_q, set_p = d.act.tolist()
         return TruthSample(
-            pose=self.pose(),
-            tips=Tips(float(d.qpos[q["pzt1_x"]]), float(d.qpos[q["pzt2_y"]])),
-            y_qb=CARRIAGE_HOME + float(d.qpos[q["guide_q"]]),
-            x_pb=CARRIAGE_HOME + float(d.qpos[q["guide_p"]]),
-            loop_residual=self.loop_residual(),
-            servo_error=(float(d.act[0] - d.qpos[q["pzt1_x"]]), float(d.act[1] - d.qpos[q["pzt2_y"]])),
+            pose=Pose(x, y, theta),
+            tips=Tips(x_q, y_p),
+            y_qb=CARRIAGE_HOME + g_q,
+            x_pb=CARRIAGE_HOME + g_p,
+            loop_residual=residual,
+            servo_error=(set_q - x_q, set_p - y_p),
         )
 
     def points_world(self) -> dict[str, np.ndarray]:

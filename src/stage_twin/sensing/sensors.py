@@ -95,21 +95,26 @@ class Sensors:
     def read(self, tips: Tips, y_qb: float) -> Measurement:
         """Sample the sensors for true tip positions and true y_Q^B [m]."""
         p = self.params
-        enc = [
-            self._quantise(x + p.encoder_noise * self.rng.standard_normal(), p.encoder_resolution)
-            for x in (tips.x_q, tips.y_p)
-        ]
-        v = self.voltage_of_distance(y_qb) + p.fiber_noise * self.rng.standard_normal(p.fiber_oversampling)
-        if not (np.all(v >= -p.adc_range) and np.all(v < p.adc_range)):
+        # One draw per tick: the two encoders' noise, then the fiber's oversamples
+        # (the same numbers as drawing them one after another).
+        z = self.rng.standard_normal(2 + p.fiber_oversampling)
+        res = p.encoder_resolution
+        x_q = self._quantise(tips.x_q + p.encoder_noise * float(z[0]), res)
+        y_p = self._quantise(tips.y_p + p.encoder_noise * float(z[1]), res)
+        v = self.voltage_of_distance(y_qb) + p.fiber_noise * z[2:]
+        lo, hi = float(v.min()), float(v.max())
+        if not (lo >= -p.adc_range and hi < p.adc_range):
             raise SensorRangeError(
-                f"fiber-optic voltage {float(v.max()):.3f} V at y_Q^B = {y_qb * 1e3:.3f} mm is "
-                f"outside the ADC range +-{p.adc_range} V"
+                f"fiber-optic voltage {hi if hi >= p.adc_range else lo:.3f} V at y_Q^B = "
+                f"{y_qb * 1e3:.3f} mm is outside the ADC range +-{p.adc_range} V"
             )
-        volts = float(np.mean(np.round(v / self.lsb) * self.lsb))
+        counts = np.rint(v / self.lsb)
+        counts *= self.lsb
+        volts = float(np.add.reduce(counts)) / counts.size  # the mean of the quantised samples
         if not self._lut_v[0] <= volts <= self._lut_v[-1]:
             raise SensorRangeError(
                 f"fiber-optic voltage {volts:.3f} V is outside the lookup table "
                 f"[{self._lut_v[0]:.3f}, {self._lut_v[-1]:.3f}] V"
             )
         y = float(np.interp(volts, self._lut_v, self._lut_y))
-        return Measurement(Tips(enc[0], enc[1]), y, volts)
+        return Measurement(Tips(x_q, y_p), y, volts)
