@@ -10,7 +10,6 @@ units in ``UNITS`` so that recordings and plots can show them in um and deg.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
@@ -58,10 +57,16 @@ class Status:
         return {name: float(getattr(self, name)) for name in _signal_names(type(self))}
 
 
-@functools.cache
+_SIGNAL_NAMES: dict[type, tuple[str, ...]] = {}
+
+
 def _signal_names(status_type: type) -> tuple[str, ...]:
     """The fields of a status type other than ``phase`` (looked up once per type)."""
-    return tuple(f.name for f in dataclasses.fields(status_type) if f.name != "phase")
+    names = _SIGNAL_NAMES.get(status_type)
+    if names is None:
+        names = tuple(f.name for f in dataclasses.fields(status_type) if f.name != "phase")
+        _SIGNAL_NAMES[status_type] = names
+    return names
 
 
 class Config(Protocol):
