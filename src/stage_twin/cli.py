@@ -424,6 +424,33 @@ def _prepare(
     return [ResultsWriter(out_root / spec.name, spec, n) for spec, n in zip(specs, planned)]
 
 
+def _announce(writer: ResultsWriter, options: dict[str, Any]) -> None:
+    spec = writer.spec
+    print(
+        f"{spec.title}: {writer.planned} trial(s), controller {_describe(options)}, model "
+        f"'{options.get('model', spec.model)}', results in {writer.out_dir}/",
+        flush=True,
+    )
+
+
+def _trial_progress(writer: ResultsWriter, label: str = "") -> Callable[[Any], None]:
+    """Writes each result into ``writer`` (all four files, atomically) and prints
+    one line for it (``label`` in front, when experiments run side by side)."""
+
+    def progress(r: Any) -> None:
+        writer.add(r)  # all four files rewritten (atomically) before the next result is taken
+        s = r.summary()
+        e = s["error_true"]
+        print(
+            f"  {label}seed {r.seed}: {'converged' if r.converged else 'NOT converged'} ({r.reason}); "
+            f"true error [{e[0]:+.3f} um, {e[1]:+.3f} um, {e[2]:+.5f} deg], "
+            f"settled {s['settle_time_s']:.2f} s, {s['wall_time_s']:.1f} s wall",
+            flush=True,
+        )
+
+    return progress
+
+
 def _run_named(
     writer: ResultsWriter, args: argparse.Namespace, several_runs: bool = False, prefix: str = ""
 ) -> dict:
@@ -432,26 +459,10 @@ def _run_named(
     from .report.recording_args import TrialRecorders
     from .study.experiments import run_experiment
 
-    spec, out = writer.spec, writer.out_dir
+    spec = writer.spec
     options = _controller_options(args)
-    print(
-        f"{spec.title}: {writer.planned} trial(s), controller {_describe(options)}, model "
-        f"'{options.get('model', spec.model)}', results in {out}/",
-        flush=True,
-    )
-
-    def progress(r: Any) -> None:
-        writer.add(r)  # all four files rewritten (atomically) before the next result is taken
-        s = r.summary()
-        e = s["error_true"]
-        print(
-            f"  seed {r.seed}: {'converged' if r.converged else 'NOT converged'} ({r.reason}); "
-            f"true error [{e[0]:+.3f} um, {e[1]:+.3f} um, {e[2]:+.5f} deg], "
-            f"settled {s['settle_time_s']:.2f} s, {s['wall_time_s']:.1f} s wall",
-            flush=True,
-        )
-
-    recording = args.save is not None or bool(args.connect) or args.serve
+    _announce(writer, options)
+    recording = _recording(args)
     try:
         # One .rrd per trial, each closed (with the exception logged) if a trial raises.
         with TrialRecorders(args, prefix + spec.name, several_runs) as recorders:
@@ -461,7 +472,7 @@ def _run_named(
                 seed=args.seed,
                 max_time=args.max_time,
                 recorder_factory=recorders if recording else None,
-                progress=progress,
+                progress=_trial_progress(writer),
                 workers=1 if recording else getattr(args, "workers", 1),
                 **options,
             )
@@ -470,6 +481,42 @@ def _run_named(
     if writer.summary is None:  # pragma: no cover - run_experiment runs >= 1 trial
         raise UsageError(f"{spec.name}: no trial ran")
     return writer.summary
+
+
+def _recording(args: argparse.Namespace) -> bool:
+    return getattr(args, "save", None) is not None or bool(getattr(args, "connect", None)) or args.serve
+
+
+def _run_side_by_side(
+    runs: list[tuple[argparse.Namespace, list[ResultsWriter]]], workers: int, table: Callable[[], None]
+) -> list[dict[str, Any]]:
+    """The trials of every experiment of ``runs`` (per controller: its flags and
+    writers) in one pool of ``workers`` processes: the results and files are
+    those of running them one experiment after another (``run_batches``).
+    ``table`` is called whenever an experiment has all its trials."""
+    from .study.experiments import Batch, run_batches, trial_config, trial_seeds
+
+    batches, writers = [], []
+    for one, ws in runs:
+        options = _controller_options(one)
+        for w in ws:
+            _announce(w, options)
+            write = _trial_progress(w, f"{w.spec.name} {one.controller}: ")
+
+            def progress(r: Any, w: ResultsWriter = w, write: Callable[[Any], None] = write) -> None:
+                write(r)
+                if w.summary is not None and w.summary["trials"] == w.planned:
+                    table()
+
+            config = trial_config(w.spec, max_time=one.max_time, **options)
+            batches.append(Batch(config, trial_seeds(one.seed, w.planned), progress))
+            writers.append(w)
+    try:
+        run_batches(batches, workers)
+    except KeyboardInterrupt:
+        kept = [w.where() for w in writers if w.summary is not None]
+        raise Interrupted("; ".join(kept) or "no trial finished") from None
+    return [w.summary for w in writers if w.summary is not None]
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:
@@ -575,6 +622,15 @@ def _reproduce_table2(args: argparse.Namespace, out: Path) -> list[dict[str, Any
     ]
     table_path = check_writable_target(out / "table2.txt", "--out file")
     summaries: list[dict[str, Any]] = []
+    if args.workers > 1 and not _recording(args):
+        written = [w for _, _, ws in runs for w in ws]
+
+        def table() -> None:  # every experiment that has all its trials, in the serial order
+            done = [w.summary for w in written if w.summary and w.summary["trials"] == w.planned]
+            atomic_write(table_path, format_table2(done) + "\n", "--out file")
+
+        summaries = _run_side_by_side([(one, ws) for one, _, ws in runs], args.workers, table)
+        runs = []
     for one, prefix, writers in runs:
         for writer in writers:
             try:

@@ -12,12 +12,14 @@ run keeps the trials that finished.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import contextlib
 import dataclasses
 import math
 import platform
+import signal
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib.resources import files
 from pathlib import Path
@@ -202,29 +204,84 @@ def run_experiment(
     n = spec.trials if trials is None else trials
     if n < 1:
         raise ParameterError(f"trials = {n} must be >= 1")
-    config = trial_config(spec, **options)
-    seeds = trial_seeds(seed, n)
-    if workers > 1 and n > 1 and recorder_factory is None:
-        import concurrent.futures as cf
-
-        results: list[MoveResult | None] = [None] * n
-        told = 0  # trials handed to progress, in order
-        with cf.ProcessPoolExecutor(max_workers=min(workers, n)) as pool:
-            futures = {pool.submit(run_trial, config, s): i for i, s in enumerate(seeds)}
-            for fut in cf.as_completed(futures):
-                results[futures[fut]] = fut.result()
-                while told < n and (ready := results[told]) is not None:
-                    if progress:
-                        progress(ready)
-                    told += 1
-        return [r for r in results if r is not None]
+    batch = Batch(trial_config(spec, **options), trial_seeds(seed, n), progress)
+    if recorder_factory is None:
+        return run_batches([batch], workers)[0]
     out = []
-    for i, s in enumerate(seeds):
-        r = run_trial(config, s, recorder_factory(i) if recorder_factory else None)
+    for i, s in enumerate(batch.seeds):
+        r = run_trial(batch.config, s, recorder_factory(i))
         out.append(r)
         if progress:
             progress(r)
     return out
+
+
+@dataclass(frozen=True)
+class Batch:
+    """The trials of one experiment: their config, their seeds, and what hears
+    of each result (in trial order)."""
+
+    config: MoveConfig
+    seeds: list[int]
+    progress: Callable[[MoveResult], None] | None = None
+
+
+def ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C goes to the parent, which lets running trials finish."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def worker_pool(workers: int) -> cf.ProcessPoolExecutor:
+    """A pool of ``workers`` processes started by a fork server: each is a fresh
+    process, not a fork of this one (a forked copy of a process that has already
+    rendered with OpenGL, e.g. the microscope, can hang), and ignores Ctrl-C
+    (``ignore_sigint``)."""
+    import multiprocessing
+
+    context = multiprocessing.get_context("forkserver")
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=ignore_sigint)
+
+
+def run_batches(batches: Sequence[Batch], workers: int = 1) -> list[list[MoveResult]]:
+    """Every trial of every batch, the results per batch in trial order (the
+    same, bit for bit, whatever ``workers`` is). With ``workers`` > 1 all
+    trials share one process pool, so a long experiment does not leave a core
+    idle while the next waits. Each batch's ``progress`` sees its results in
+    trial order, each as soon as it and the batch's earlier trials have
+    finished. On Ctrl-C no further trial starts, the running ones finish and
+    are reported, then KeyboardInterrupt is raised again."""
+    results: list[list[MoveResult | None]] = [[None] * len(b.seeds) for b in batches]
+    told = [0] * len(batches)
+
+    def finished(k: int, i: int, r: MoveResult) -> None:
+        results[k][i] = r
+        b = batches[k]
+        while told[k] < len(b.seeds) and (ready := results[k][told[k]]) is not None:
+            told[k] += 1  # first: a Ctrl-C inside progress must not hand the result on twice
+            if b.progress:
+                b.progress(ready)
+
+    jobs = [(k, i) for k, b in enumerate(batches) for i in range(len(b.seeds))]
+    if workers <= 1 or len(jobs) <= 1:
+        for k, i in jobs:
+            finished(k, i, run_trial(batches[k].config, batches[k].seeds[i]))
+    else:
+        with worker_pool(min(workers, len(jobs))) as pool:
+            futures = {
+                pool.submit(run_trial, batches[k].config, batches[k].seeds[i]): (k, i) for k, i in jobs
+            }
+            seen: set[cf.Future[MoveResult]] = set()
+            try:
+                for fut in cf.as_completed(futures):
+                    seen.add(fut)
+                    finished(*futures[fut], fut.result())
+            except KeyboardInterrupt:
+                for fut in futures:
+                    fut.cancel()
+                for fut in cf.as_completed([f for f in futures if f not in seen and not f.cancelled()]):
+                    finished(*futures[fut], fut.result())
+                raise
+    return [[r for r in rs if r is not None] for rs in results]
 
 
 def run_trial(config: MoveConfig, seed: int, recorder: Any = None) -> MoveResult:

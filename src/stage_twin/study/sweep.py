@@ -30,7 +30,6 @@ import itertools
 import json
 import math
 import os
-import signal
 import tomllib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -43,7 +42,14 @@ from ..controllers import registry
 from ..geometry import Pose
 from ..loop import MoveConfig, run_move
 from ..params import ParameterError, TwinParams, parse_value, with_overrides
-from .experiments import experiment_names, load_experiment, profile_overrides, trial_config, twin_params
+from .experiments import (
+    experiment_names,
+    load_experiment,
+    profile_overrides,
+    trial_config,
+    twin_params,
+    worker_pool,
+)
 
 __all__ = [
     "SweepCase",
@@ -401,11 +407,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _ignore_sigint() -> None:
-    """Worker initializer: Ctrl-C goes to the parent, which lets running cases finish."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def run_sweep(
     spec: SweepSpec,
     out_dir: Path,
@@ -427,11 +428,7 @@ def run_sweep(
         if not todo:
             return SweepReport(0, len(cases))
         own = executor is None
-        pool = (
-            cf.ProcessPoolExecutor(max_workers=max(1, min(workers, len(todo))), initializer=_ignore_sigint)
-            if executor is None
-            else executor
-        )
+        pool = worker_pool(max(1, min(workers, len(todo)))) if executor is None else executor
         window = max(1, min(workers, len(todo))) if own else len(todo)
         pending = iter(todo)
         running: set[cf.Future] = set()
