@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import math
 import statistics
 import time
+from typing import Any
 
 from stage_twin.controllers.shooting import _plan, plan_moves
 from stage_twin.geometry import Pose
-from stage_twin.kinematics import MODEL_NAMES, make_model
+from stage_twin.kinematics import MODEL_NAMES, PassiveModel, make_model
 
 HOME = Pose(0.0, 0.0, 0.0)
 EXP2, EXP3 = Pose.from_user(100, 100, 10), Pose.from_user(100, 100, -10)
@@ -40,23 +42,35 @@ CASES = (
 """(name, start, target): what the controller plans from and to."""
 
 
+def plan_defaults() -> dict[str, Any]:
+    """``plan_moves``' own defaults (as ``ShootingController`` uses them), for ``_plan``."""
+    params = inspect.signature(plan_moves).parameters.values()
+    return {p.name: p.default for p in params if p.default is not p.empty}
+
+
+def time_case(model: PassiveModel, start: Pose, target: Pose, repeats: int) -> tuple[list[float], float, int]:
+    """Wall times [s] of ``repeats`` plans from ``start`` to ``target``, the
+    model end-pose miss [m] and the number of Gauss-Newton steps."""
+    defaults = plan_defaults()
+    times = []
+    miss, steps = math.nan, 0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _, miss, steps = _plan(model, start, target, **defaults)
+        times.append(time.perf_counter() - t0)
+    return times, miss, steps
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="timed runs per case (median reported)")
     ap.add_argument("--model", nargs="+", choices=MODEL_NAMES, default=list(MODEL_NAMES))
     args = ap.parse_args()
-    # plan_moves' own defaults (as ShootingController uses them), passed to _plan for its step count.
-    params = inspect.signature(plan_moves).parameters.values()
-    defaults = {p.name: p.default for p in params if p.default is not p.empty}
     print(f"{'model':9s} {'case':18s} {'median ms':>10s} {'min ms':>8s} {'GN steps':>9s} {'miss (m)':>9s}")
     for name in args.model:
         model = make_model(name)
         for case, start, target in CASES:
-            times = []
-            for _ in range(args.repeats):
-                t0 = time.perf_counter()
-                _, miss, steps = _plan(model, start, target, **defaults)
-                times.append(time.perf_counter() - t0)
+            times, miss, steps = time_case(model, start, target, args.repeats)
             print(
                 f"{name:9s} {case:18s} {statistics.median(times) * 1e3:10.1f} {min(times) * 1e3:8.1f} "
                 f"{steps:9d} {miss:9.1e}"
