@@ -1,0 +1,687 @@
+"""Benchmark: speed of the twin, the closed loop, the planner, parallel runs, memory and recordings.
+
+    python benchmarks/speed.py                     # every section (about 4 minutes on two cores)
+    python benchmarks/speed.py --quick             # smoke run: short cases, no Table II / sweep timings
+    python benchmarks/speed.py --only loop         # one section (or several)
+    python benchmarks/speed.py --json speed.json   # also write the figures
+    python benchmarks/speed.py --markdown          # also print them as the README's table
+
+Sections (``SECTIONS``), all on the twin's model (``Twin()``: models/stage.xml
+with the default ``TwinParams``, timestep 1e-4 s, 100 physics steps per 10 ms
+control tick):
+
+* physics: physics steps per second of bare ``mujoco.mj_step(m, d, nstep=100)``
+  with a constant ctrl, and of ``mujoco.rollout`` (two trajectories, on the
+  calling thread and on a pool of 2 threads with 2 MjData), interleaved
+  chunks, medians;
+* loop: ``Twin.step`` and the closed loop (``run_move``, Exp 2's target) with
+  every registered controller, logging off and with a Rerun recording to a
+  temporary .rrd (as ``--save`` makes it), as physics steps per second, their
+  ratio to bare ``mj_step`` measured in chunks just before and after each case
+  (median of those), and real-time factors;
+* planner: wall time of one planning round of the shooting controller
+  (``plan_moves``, ``benchmarks/planner.py``'s cases);
+* memory: peak resident memory (ru_maxrss) of a fresh ``stage-twin move``
+  process per case (without and with a recording, default microscope rate and
+  ``--microscope-hz 0``) and the recording's size per simulated second;
+* parallel: wall time of ``stage-twin reproduce table2 --controller NAME`` with
+  ``--workers 1`` and ``--workers 2`` and of ``stage-twin sweep
+  experiments/sweep_small.toml`` with 1 and 2 workers, each a fresh process
+  (fresh ``--out`` in a temporary folder), and the parallel efficiency
+  serial / (2 x parallel).
+
+A benchmark prints numbers; it asserts nothing about speed. The machine may be
+shared: compare the ratios measured side by side in one run, and read the
+load average printed at the top and bottom.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+# stage_twin first: it sets MUJOCO_GL=egl unless set, which must happen before mujoco is
+# imported, or the recordings' microscope images try a window system (and abort without one).
+import stage_twin  # noqa: F401
+
+# isort: split
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from stage_twin.controllers import registry
+from stage_twin.geometry import Pose
+from stage_twin.kinematics import make_model
+from stage_twin.loop import MoveConfig, run_move
+from stage_twin.plant.twin import Twin
+from stage_twin.report.recording_args import DEFAULT_MICROSCOPE_HZ, recorder_from_args
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import planner  # benchmarks/planner.py, beside this file
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("physics", "loop", "planner", "memory", "parallel")
+U = (1e-4, 5e-5)
+"""The constant tip velocities of the bare cases [m/s] (0.1 and 0.05 mm/s)."""
+TARGET = Pose.from_user(100, 100, 10)
+"""Target of the closed-loop cases: Exp 2's (all three steps of the paper's controller)."""
+TARGET_ARGS = ("100", "100", "10")
+TABLE2_DEFAULT = ("sliding_mode",)
+"""Controllers whose Table II is timed by default (every one: ``--table2 all``)."""
+SWEEP = ROOT / "experiments" / "sweep_small.toml"
+WARM_UP = 0.6
+"""Simulated seconds of the untimed first run of each physics and loop case."""
+
+
+@dataclass
+class Settings:
+    """How long each section's cases are (``--quick`` shortens them)."""
+
+    repeats: int = 3
+    """Interleaved chunks per case (physics)."""
+    loop_repeats: int = 2
+    """Interleaved runs of each loop case."""
+    plan_repeats: int = 5
+    """Timed plans per planner case."""
+    physics_seconds: float = 2.0
+    """Simulated seconds per physics chunk (and per bare chunk of the loop section)."""
+    loop_seconds: float = 4.0
+    """Simulated seconds (``max_time``) of each closed-loop move."""
+    memory_seconds: float = 5.0
+    """Simulated seconds of each ``stage-twin move`` of the memory section."""
+    table2: tuple[str, ...] = TABLE2_DEFAULT
+    parallel: bool = True
+
+
+QUICK = Settings(
+    repeats=1,
+    loop_repeats=1,
+    plan_repeats=1,
+    physics_seconds=0.3,
+    loop_seconds=1.5,
+    memory_seconds=1.5,
+    table2=(),
+    parallel=False,
+)
+
+
+@dataclass
+class Figure:
+    """One measured figure, as a line of the report and a row of the JSON and markdown."""
+
+    section: str
+    name: str
+    value: float
+    unit: str
+    ratio: float | None = None
+    ratio_to: str = ""
+    """What ``ratio`` divides by (e.g. "bare mj_step 118,000/s")."""
+    real_time: float | None = None
+    """Simulated seconds per wall second, where it applies."""
+    note: str = ""
+    """What else the line says (e.g. CPU time of a process)."""
+
+
+@dataclass
+class Report:
+    figures: list[Figure] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    def add(self, fig: Figure) -> Figure:
+        self.figures.append(fig)
+        print(line(fig), flush=True)
+        return fig
+
+
+def fmt(v: float) -> str:
+    if not math.isfinite(v):
+        return str(v)
+    a = abs(v)
+    if a >= 1000:
+        return f"{v:,.0f}"
+    if a >= 100:
+        return f"{v:.0f}"
+    if a >= 10:
+        return f"{v:.1f}"
+    return f"{v:.3g}"
+
+
+def ratio_text(fig: Figure) -> str:
+    return "" if fig.ratio is None else f"{fig.ratio:.3g} x {fig.ratio_to}"
+
+
+def rtf_text(fig: Figure) -> str:
+    return "" if fig.real_time is None else f"{fig.real_time:.3g} x real time"
+
+
+def line(fig: Figure) -> str:
+    parts = [f"  {fig.name:58s} {fmt(fig.value):>10s} {fig.unit:22s}"]
+    for text in (ratio_text(fig), rtf_text(fig)):
+        if text:
+            parts.append(f"{text:32s}")
+    if fig.note:
+        parts.append(fig.note)
+    return " ".join(parts).rstrip()
+
+
+# -- the machine ----------------------------------------------------------
+def cpu_model() -> str:
+    try:
+        for row in Path("/proc/cpuinfo").read_text().splitlines():
+            if row.startswith("model name"):
+                return row.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def git_state() -> str:
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return sha + (" (with uncommitted changes)" if dirty else "")
+
+
+def machine() -> dict[str, Any]:
+    import rerun
+
+    return {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="minutes"),
+        "nproc": len(os.sched_getaffinity(0)),
+        "cpu_count": os.cpu_count(),
+        "cpu": cpu_model(),
+        "python": platform.python_version(),
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+        "rerun_sdk": rerun.__version__,
+        "commit": git_state(),
+        "load_average_start": list(os.getloadavg()),
+    }
+
+
+def print_machine(m: dict[str, Any]) -> None:
+    print(f"machine: {m['nproc']} cores usable (nproc; {m['cpu_count']} online), {m['cpu']}")
+    print(
+        f"python {m['python']}, mujoco {m['mujoco']}, numpy {m['numpy']}, rerun-sdk {m['rerun_sdk']}; "
+        f"stage-twin commit {m['commit']}; {m['date']}"
+    )
+    print("load average at start: " + " ".join(f"{v:.2f}" for v in m["load_average_start"]))
+
+
+# -- physics --------------------------------------------------------------
+def bare_rate(twin: Twin, seconds: float) -> float:
+    """Physics steps/s of ``mj_step(m, d, nstep=substeps)`` per tick, constant ctrl, from home."""
+    twin.reset()
+    m, d, n = twin.model, twin.data, twin.params.substeps
+    d.ctrl[:] = U
+    ticks = max(1, round(seconds / twin.params.control_period))
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        mujoco.mj_step(m, d, nstep=n)
+    return ticks * n / (time.perf_counter() - t0)
+
+
+def rollout_rate(twin: Twin, seconds: float, *, nthread: int, nbatch: int = 2) -> float:
+    """Physics steps/s of ``mujoco.rollout`` of ``nbatch`` trajectories from home with
+    the constant ctrl: on the calling thread (``nthread`` 1: ``rollout.rollout``
+    with one MjData) or on a pool of ``nthread`` threads with as many MjData
+    (``rollout.Rollout``, made before the clock starts). Outputs preallocated."""
+    twin.reset()
+    m = twin.model
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(m, spec)
+    s0 = np.empty(nstate)
+    mujoco.mj_getState(m, twin.data, s0, spec)
+    nstep = max(1, round(seconds / m.opt.timestep))
+    init = np.tile(s0, (nbatch, 1))
+    control = np.tile(np.asarray(U, float), (nbatch, nstep, 1))
+    state = np.empty((nbatch, nstep, nstate))
+    sensordata = np.empty((nbatch, nstep, m.nsensordata))
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    out = dict(nstep=nstep, state=state, sensordata=sensordata)
+    if nthread == 1:
+        t0 = time.perf_counter()
+        rollout.rollout(m, datas[0], init, control, **out)
+        wall = time.perf_counter() - t0
+    else:
+        with rollout.Rollout(nthread=nthread) as pool:
+            t0 = time.perf_counter()
+            pool.rollout(m, datas, init, control, **out)
+            wall = time.perf_counter() - t0
+    return nbatch * nstep / wall
+
+
+def section_physics(s: Settings, rep: Report) -> None:
+    twin = Twin()
+    dt = twin.model.opt.timestep
+    nstep = round(s.physics_seconds / dt)
+    print(
+        f"\n== physics: Twin().model (dt {dt:g} s, {twin.params.substeps} steps per tick), "
+        f"u = {U[0] * 1e3:g}, {U[1] * 1e3:g} mm/s held, from home; {s.repeats} interleaved chunk(s) of "
+        f"{s.physics_seconds:g} s simulated per case, median"
+    )
+    cases: dict[str, Callable[[float], float]] = {
+        "bare": partial(bare_rate, twin),
+        "rollout1": partial(rollout_rate, twin, nthread=1),
+        "rollout2": partial(rollout_rate, twin, nthread=2),
+    }
+    for fn in cases.values():  # warm-up, not timed
+        fn(WARM_UP)
+    rates: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(s.repeats):
+        for k, fn in cases.items():
+            rates[k].append(fn(s.physics_seconds))
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    bare = med["bare"]
+    rep.add(Figure("physics", "bare mj_step(m, d, nstep=100)", bare, "physics steps/s", real_time=bare * dt))
+    for k, nthread in (("rollout1", 1), ("rollout2", 2)):
+        where = "calling thread, 1 MjData" if nthread == 1 else f"{nthread} threads, {nthread} MjData"
+        rep.add(
+            Figure(
+                "physics",
+                f"rollout, 2 x {nstep} steps, {where}",
+                med[k],
+                "physics steps/s",
+                ratio=med[k] / bare,
+                ratio_to="bare mj_step",
+                real_time=med[k] * dt,
+            )
+        )
+    rep.add(
+        Figure(
+            "physics",
+            "rollout speed-up, 2 threads / 1",
+            med["rollout2"] / med["rollout1"],
+            "x",
+        )
+    )
+
+
+# -- loop -----------------------------------------------------------------
+def twin_step_case(twin: Twin, seconds: float) -> tuple[float, float]:
+    """(physics steps, wall s) of ``Twin.step`` ticks with the constant u, from home."""
+    twin.reset()
+    u = np.asarray(U, float)
+    ticks = max(1, round(seconds / twin.params.control_period))
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        twin.step(u)
+    return ticks * twin.params.substeps, time.perf_counter() - t0
+
+
+def move_case(
+    controller: str, seconds: float, rrd: Path | None, microscope_hz: float | None = None
+) -> tuple[float, float]:
+    """(physics steps, wall s) of one ``run_move`` to ``TARGET`` of at most
+    ``seconds`` simulated, from building its plant to returning; with ``rrd`` a
+    Rerun recording to that file, made as ``--save rrd --microscope-hz HZ``
+    makes it, and closed inside the clock."""
+    config = MoveConfig(target=TARGET, controller=controller, max_time=seconds, hold_time=0.5)
+    dt = config.twin.timestep
+    t0 = time.perf_counter()
+    if rrd is None:
+        result = run_move(config)
+    else:
+        flags = argparse.Namespace(save=rrd, connect=None, serve=False, microscope_hz=microscope_hz)
+        rec = recorder_from_args(flags, "speed")
+        assert rec is not None
+        with rec:
+            result = run_move(config, recorder=rec)
+    wall = time.perf_counter() - t0
+    return round(result.sim_time / dt), wall
+
+
+def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
+    twin = Twin()
+    dt = twin.model.opt.timestep
+    names = registry.names()
+    print(
+        f"\n== loop: Twin.step and run_move to Exp 2's target [100 um, 100 um, 10 deg], "
+        f"{s.loop_seconds:g} s simulated (or until it stops), {s.loop_repeats} repeat(s), median; recording: "
+        f"RerunRecorder to a .rrd as --save makes it, microscope images at {DEFAULT_MICROSCOPE_HZ:g} Hz "
+        f"(the default) or none (--microscope-hz 0); ratio: to bare mj_step in {s.physics_seconds:g} s "
+        "chunks just before and after each case (median)"
+    )
+    cases: dict[str, Callable[[float], tuple[float, float]]] = {
+        "Twin.step, constant u (plant only)": partial(twin_step_case, twin)
+    }
+    for c in names:
+        cases[f"run_move {c}, logging off"] = partial(move_case, c, rrd=None)
+    for c in names:
+        rrd = tmp / f"loop_{c}.rrd"
+        cases[f"run_move {c}, recording .rrd"] = partial(
+            move_case, c, rrd=rrd, microscope_hz=DEFAULT_MICROSCOPE_HZ
+        )
+    first = names[0]
+    rrd = tmp / "loop_no_images.rrd"
+    cases[f"run_move {first}, recording .rrd, no images"] = partial(
+        move_case, first, rrd=rrd, microscope_hz=0.0
+    )
+    for fn in cases.values():  # warm-up (first calls, lazy imports, the recorder's set-up), not timed
+        fn(WARM_UP)
+    rates: dict[str, list[float]] = {k: [] for k in cases}
+    sims: dict[str, list[float]] = {k: [] for k in cases}
+    around: dict[str, list[float]] = {k: [] for k in cases}
+    last = bare_rate(twin, s.physics_seconds)
+    for _ in range(s.loop_repeats):
+        for k, fn in cases.items():
+            before = last
+            steps, wall = fn(s.loop_seconds)
+            last = bare_rate(twin, s.physics_seconds)
+            rates[k].append(steps / wall)
+            sims[k].append(steps * dt)
+            around[k] += [before, last]
+    for k in cases:
+        rate, bare = statistics.median(rates[k]), statistics.median(around[k])
+        sim = statistics.median(sims[k])
+        name = k if abs(sim - s.loop_seconds) < 0.05 or k.startswith("Twin") else f"{k} (ran {sim:.2f} s)"
+        rep.add(
+            Figure(
+                "loop",
+                name,
+                rate,
+                "physics steps/s",
+                ratio=rate / bare,
+                ratio_to=f"bare mj_step {fmt(bare)}/s",
+                real_time=rate * dt,
+            )
+        )
+
+
+# -- planner --------------------------------------------------------------
+def section_planner(s: Settings, rep: Report) -> None:
+    repeats = s.plan_repeats
+    print(
+        f"\n== planner: one plan of the shooting controller (plan_moves with its defaults, as a round "
+        f"tries it for 1-6 starting loops; benchmarks/planner.py's cases; the loop's model is "
+        f"{MoveConfig.model!r}), median of {repeats}"
+    )
+    for model_name in ("physical", "paper"):
+        model = make_model(model_name)
+        for case, start, target in planner.CASES:
+            times, _, steps = planner.time_case(model, start, target, repeats)
+            rep.add(
+                Figure(
+                    "planner",
+                    f"{model_name} model: {case} ({steps} Gauss-Newton steps)",
+                    statistics.median(times) * 1e3,
+                    "ms per plan",
+                )
+            )
+
+
+# -- child processes --------------------------------------------------------
+LAUNCHER = """
+import json, os, sys, time
+out, cmd = sys.argv[1], sys.argv[2:]
+t0 = time.perf_counter()
+pid = os.fork()
+if pid == 0:
+    try:
+        os.execvp(cmd[0], cmd)
+    finally:
+        os._exit(127)
+_, status, ru = os.wait4(pid, 0)
+wall = time.perf_counter() - t0
+code = os.waitstatus_to_exitcode(status)
+cpu = ru.ru_utime + ru.ru_stime
+with open(out, "w") as f:
+    json.dump({"wall": wall, "returncode": code, "cpu": cpu, "maxrss_kb": ru.ru_maxrss}, f)
+"""
+"""Runs a command as its child and writes its wall time and rusage. A process
+starts with the peak RSS of the one it was forked from (the kernel carries the
+parent's high-water mark through fork and exec into ru_maxrss), so the
+benchmark, itself a few hundred MB, does not fork the measured process: this
+small launcher does."""
+
+
+@dataclass
+class Child:
+    wall: float
+    cpu: float
+    """User + system CPU seconds of the process and the children it waited for."""
+    maxrss_mb: float
+    """ru_maxrss of the process: its peak resident memory, or that of the largest
+    child it waited for (worker processes), whichever is larger [MB]."""
+    returncode: int
+    log: Path
+
+
+def run_child(cmd: Sequence[str], cwd: Path, log: Path) -> Child:
+    """Run ``cmd`` in a fresh process (output to ``log``) under ``LAUNCHER``."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    stats = log.with_suffix(".rusage.json")
+    with open(log, "w") as out:
+        launch = [sys.executable, "-I", "-S", "-c", LAUNCHER, str(stats), *cmd]
+        subprocess.run(launch, cwd=cwd, stdout=out, stderr=subprocess.STDOUT, env=env, check=True)
+    r = json.loads(stats.read_text())
+    return Child(r["wall"], r["cpu"], r["maxrss_kb"] / 1024, r["returncode"], log)
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "stage_twin", *args]
+
+
+def failed(child: Child, ok: Sequence[int] = (0,)) -> bool:
+    if child.returncode in ok:
+        return False
+    tail = child.log.read_text().strip().splitlines()[-5:]
+    print(f"  (exit {child.returncode}; {child.log.name}: {' | '.join(tail)})")
+    return True
+
+
+# -- memory -----------------------------------------------------------------
+def section_memory(s: Settings, rep: Report, tmp: Path) -> None:
+    secs = f"{s.memory_seconds:g}"
+    print(
+        f"\n== memory: peak RSS (ru_maxrss) of a fresh process per case; stage-twin move --target "
+        f"{' '.join(TARGET_ARGS)} --max-time {secs} (paper's controller); recording size per simulated s"
+    )
+    base = run_child(
+        [sys.executable, "-c", "import stage_twin.loop, stage_twin.plant.twin"], tmp, tmp / "import.log"
+    )
+    if not failed(base):
+        rep.add(
+            Figure("memory", "python -c 'import stage_twin.loop' (no run)", base.maxrss_mb, "MB peak RSS")
+        )
+    move = ["move", "--target", *TARGET_ARGS, "--max-time", secs, "--json"]
+    hz = f"{DEFAULT_MICROSCOPE_HZ:g}"
+    cases: list[tuple[str, list[str], str]] = [
+        ("move, no recording", [], ""),
+        (f"move --save X.rrd (images at {hz} Hz, the default)", ["--save"], f"images at {hz} Hz"),
+        ("move --save X.rrd --microscope-hz 0", ["--microscope-hz", "0", "--save"], "--microscope-hz 0"),
+    ]
+    plain = math.nan
+    for i, (name, extra, size_label) in enumerate(cases):
+        rrd = tmp / f"memory{i}.rrd"
+        child = run_child(cli(*move, *extra, *([str(rrd)] if extra else [])), tmp, tmp / f"memory{i}.log")
+        if failed(child, ok=(0, 1)):  # 1: the move did not converge (it is cut at --max-time)
+            continue
+        sim = float(json.loads(child.log.read_text().strip().splitlines()[-1])["sim_time_s"])
+        if not extra:
+            plain = child.maxrss_mb
+        rep.add(
+            Figure(
+                "memory",
+                f"{name}, ran {sim:.2f} s",
+                child.maxrss_mb,
+                "MB peak RSS",
+                ratio=child.maxrss_mb / plain if extra and math.isfinite(plain) else None,
+                ratio_to="no recording",
+            )
+        )
+        if extra:
+            size = rrd.stat().st_size
+            rep.add(
+                Figure(
+                    "memory",
+                    f"  recording size, {size_label} ({fmt(size / 1e6)} MB file)",
+                    size / sim,
+                    "bytes per simulated s",
+                )
+            )
+
+
+# -- parallel -------------------------------------------------------------------
+def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
+    print(
+        "\n== parallel: wall time of fresh processes, serial (--workers 1) and with 2 workers, fresh "
+        "--out; efficiency = serial / (2 x parallel); CPU: user + system time of the process and its "
+        "workers, cores busy = CPU / wall; load: the 1-minute load average just before"
+    )
+    jobs: list[tuple[str, list[str], Sequence[int]]] = []
+    for c in s.table2:
+        for w in (1, 2):
+            out = tmp / f"table2_{c}_w{w}"
+            args = ["reproduce", "table2", "--controller", c, "--workers", str(w), "--out", str(out)]
+            jobs.append((f"reproduce table2 --controller {c}", args, (0,)))
+    for w in (1, 2):
+        out = tmp / f"sweep_w{w}"
+        jobs.append(
+            (
+                "sweep experiments/sweep_small.toml",
+                ["sweep", str(SWEEP), "--workers", str(w), "--out", str(out)],
+                (0, 1),
+            )
+        )
+    walls: dict[tuple[str, int], float] = {}
+    for name, args, ok in jobs:
+        w = int(args[args.index("--workers") + 1])
+        load = os.getloadavg()[0]
+        child = run_child(cli(*args), tmp, tmp / f"parallel_{len(walls)}.log")
+        walls[(name, w)] = math.nan if failed(child, ok) else child.wall
+        note = f"{fmt(child.cpu)} s CPU, {child.cpu / child.wall:.2f} cores busy, load {load:.2f}"
+        rep.add(Figure("parallel", f"{name} --workers {w}", walls[(name, w)], "s wall", note=note))
+        if w == 2:
+            serial, par = walls[(name, 1)], walls[(name, 2)]
+            rep.add(
+                Figure(
+                    "parallel",
+                    f"  parallel efficiency, {name}",
+                    serial / (2 * par),
+                    "serial / (2 x 2 workers)",
+                )
+            )
+
+
+# -- output -------------------------------------------------------------------
+def markdown(report: Report, m: dict[str, Any]) -> str:
+    head = (
+        f"Measured {m['date'][:10]} on {m['nproc']} cores ({m['cpu']}), python {m['python']}, "
+        f"mujoco {m['mujoco']}, commit {m['commit']}, load average "
+        + " ".join(f"{v:.2f}" for v in m["load_average_start"])
+        + " at the start (`python benchmarks/speed.py --markdown`)."
+    )
+    rows = [head, "", "| section | case | value | unit | ratio | real time |", "|---|---|---:|---|---|---|"]
+    for f in report.figures:
+        name = f.name.strip().replace("|", "\\|")
+        unit = f"{f.unit} ({f.note})" if f.note else f.unit
+        rows.append(f"| {f.section} | {name} | {fmt(f.value)} | {unit} | {ratio_text(f)} | {rtf_text(f)} |")
+    return "\n".join(rows)
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short cases; no Table II or sweep timings")
+    ap.add_argument("--only", nargs="+", choices=SECTIONS, default=None, help="run these sections only")
+    ap.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the figures as JSON")
+    ap.add_argument("--markdown", action="store_true", help="also print the figures as a markdown table")
+    ap.add_argument(
+        "--table2",
+        nargs="+",
+        default=None,
+        metavar="CONTROLLER",
+        help=f"controllers whose Table II is timed (default {' '.join(TABLE2_DEFAULT)}; 'all': every one)",
+    )
+    args = ap.parse_args(argv)
+    s = dataclasses.replace(QUICK) if args.quick else Settings()
+    if args.table2:
+        chosen = list(registry.names()) if args.table2 == ["all"] else args.table2
+        unknown = [c for c in chosen if c not in registry.names()]
+        if unknown:
+            ap.error(
+                f"--table2: unknown controller(s) {', '.join(unknown)} (one of {', '.join(registry.names())})"
+            )
+        s.table2 = tuple(chosen)
+        s.parallel = True
+    sections = args.only or list(SECTIONS)
+    start = time.perf_counter()
+    m = machine()
+    print_machine(m)
+    rep = Report()
+    with tempfile.TemporaryDirectory(prefix="stage-twin-speed-") as name:
+        tmp = Path(name)
+        for sec in sections:
+            if sec == "physics":
+                section_physics(s, rep)
+            elif sec == "loop":
+                section_loop(s, rep, tmp)
+            elif sec == "planner":
+                section_planner(s, rep)
+            elif sec == "memory":
+                section_memory(s, rep, tmp)
+            elif sec == "parallel":
+                if not s.parallel:
+                    rep.skipped.append("parallel (Table II and sweep timings): --quick")
+                    continue
+                section_parallel(s, rep, tmp)
+    if "parallel" in sections and s.parallel:
+        rest = [c for c in registry.names() if c not in s.table2]
+        if rest:
+            rep.skipped.append(f"Table II timings of {', '.join(rest)} (--table2 all, or --table2 NAME)")
+    elapsed = time.perf_counter() - start
+    m["load_average_end"] = list(os.getloadavg())
+    print()
+    for text in rep.skipped:
+        print(f"skipped: {text}")
+    print("load average at end: " + " ".join(f"{v:.2f}" for v in m["load_average_end"]))
+    print(f"benchmark wall time: {elapsed:.0f} s")
+    if args.markdown:
+        print()
+        print(markdown(rep, m))
+    if args.json:
+        doc = {
+            "machine": m,
+            "settings": dataclasses.asdict(s),
+            "sections": sections,
+            "figures": [dataclasses.asdict(f) for f in rep.figures],
+            "skipped": rep.skipped,
+            "elapsed_s": elapsed,
+        }
+        args.json.write_text(json.dumps(_clean(doc), indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
