@@ -1,6 +1,6 @@
 """Benchmark: speed of the twin, the closed loop, the planner, parallel runs, memory and recordings.
 
-    python benchmarks/speed.py                     # every section (about 4 minutes on two cores)
+    python benchmarks/speed.py                     # every section (about 5 minutes on two cores)
     python benchmarks/speed.py --quick             # smoke run: short cases, no Table II / sweep timings
     python benchmarks/speed.py --only loop         # one section (or several)
     python benchmarks/speed.py --json speed.json   # also write the figures
