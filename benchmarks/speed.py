@@ -81,8 +81,12 @@ U = (1e-4, 5e-5)
 TARGET = Pose.from_user(100, 100, 10)
 """Target of the closed-loop cases: Exp 2's (all three steps of the paper's controller)."""
 TARGET_ARGS = ("100", "100", "10")
-TABLE2_DEFAULT = ("sliding_mode",)
-"""Controllers whose Table II is timed by default (every one: ``--table2 all``)."""
+TABLE2_DEFAULT = ("shooting",)
+"""Controllers whose Table II is timed by default (every one: ``--table2 all``). Two
+Table II runs (1 and 2 workers) of one controller fit the five minutes the whole
+run should take on two cores: on this machine ``reproduce table2 --workers 1`` took
+62 s of CPU with shooting (its 15 trials settle in 43-64 s simulated), 103 s with
+sliding_mode (two Exp 1 trials run the whole 120 s) and 99 s with shooting_path."""
 SWEEP = ROOT / "experiments" / "sweep_small.toml"
 WARM_UP = 0.6
 """Simulated seconds of the untimed first run of each physics and loop case."""
@@ -141,6 +145,8 @@ class Figure:
 class Report:
     figures: list[Figure] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    durations: dict[str, float] = field(default_factory=dict)
+    """Wall time of each section [s]."""
 
     def add(self, fig: Figure) -> Figure:
         self.figures.append(fig)
@@ -547,7 +553,8 @@ def section_memory(s: Settings, rep: Report, tmp: Path) -> None:
 def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
     print(
         "\n== parallel: wall time of fresh processes, serial (--workers 1) and with 2 workers, fresh "
-        "--out; efficiency = serial / (2 x parallel); CPU: user + system time of the process and its "
+        "--out; efficiency = serial / (2 x parallel) (Table II: 5 trials per experiment on 2 workers, so "
+        "5/6 at best for trials of equal length); CPU: user + system time of the process and its "
         "workers, cores busy = CPU / wall; load: the 1-minute load average just before"
     )
     jobs: list[tuple[str, list[str], Sequence[int]]] = []
@@ -643,6 +650,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="stage-twin-speed-") as name:
         tmp = Path(name)
         for sec in sections:
+            t0 = time.perf_counter()
             if sec == "physics":
                 section_physics(s, rep)
             elif sec == "loop":
@@ -656,6 +664,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     rep.skipped.append("parallel (Table II and sweep timings): --quick")
                     continue
                 section_parallel(s, rep, tmp)
+            rep.durations[sec] = time.perf_counter() - t0
+            print(f"  ({sec}: {rep.durations[sec]:.0f} s)", flush=True)
     if "parallel" in sections and s.parallel:
         rest = [c for c in registry.names() if c not in s.table2]
         if rest:
@@ -677,6 +687,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "sections": sections,
             "figures": [dataclasses.asdict(f) for f in rep.figures],
             "skipped": rep.skipped,
+            "section_s": rep.durations,
             "elapsed_s": elapsed,
         }
         args.json.write_text(json.dumps(_clean(doc), indent=1) + "\n")
