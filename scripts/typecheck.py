@@ -5,7 +5,7 @@ top level and ``pyproject.toml`` maps them into the package
 (``[tool.setuptools.package-dir]``); the editable install resolves that map
 with an import hook, which mypy cannot follow. So this lays the package out
 as the wheel does, in a temporary folder (the same files, copied by that
-map), runs mypy on it and on ``tests/``, ``benchmarks/`` and ``scripts/``, and
+map), runs mypy on it and on ``benchmarks/`` and ``scripts/`` (not ``tests/``), and
 prints every path as the repository's. Exit code: mypy's.
 """
 
