@@ -219,3 +219,15 @@ def test_a_carriage_at_its_guide_end_stops_the_move():
     assert not r.converged
     assert r.reason.startswith("stopped at a hardware limit: carriage y_Q^B")
     assert r.samples["y_qb"].max() <= 64.41e-3 - config.limit_margin + 1e-4
+
+
+@pytest.mark.parametrize("plant", ["twin", "kinematic"])
+def test_a_timed_out_move_ends_at_max_time_on_its_last_sample(plant):
+    """A move that runs out of time is sampled at 0, T, ..., max_time and not
+    stepped after its last sample: it simulated max_time, and its final true
+    pose is the last sample's."""
+    r = run_move(MoveConfig(target=Pose.from_user(100, 100, 10), plant=plant, max_time=1.5))
+    assert r.outcome == "timeout"
+    assert r.sim_time == pytest.approx(1.5, abs=1e-9)
+    assert len(r.samples["t"]) == 151
+    assert list(r.final_true) == [r.samples[k][-1] for k in ("x", "y", "theta")]

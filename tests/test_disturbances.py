@@ -36,14 +36,17 @@ NOMINAL_TWIN_POSE = (4.8913579837189455e-06, -3.298664315212296e-06, -2.24007714
 (the run of ``test_twin.test_deterministic``), measured at commit 6d4cd10,
 before any disturbance code existed."""
 
-NOMINAL_MOVE_POSE = (-0.00013971269431215013, 0.00013976316038416764, -1.4019005852407553e-08)
+NOMINAL_MOVE_POSE = (-0.00014012654421323138, 0.00014019857050519646, -1.6134287302510694e-07)
 """Regression pin: final true pose of ``run_move`` to Exp 1's target
 [-100 um, 100 um, 0], seed 5, 2 s, default everything. Measured at commit
 6d4cd10 as (-1.3971269431230785e-04, 1.3976316038322203e-04,
 -1.401900394752916e-08), before any disturbance code; re-measured after the
 planner work rewrote the physical model's G_theta in body coordinates (the
 same equation, 3e-16 relative to each component), which moves the
-controller's commands in the last digit: 1.6e-16 m here. Exact equality stays:
+controller's commands in the last digit: 1.6e-16 m here; re-measured again when
+the loop stopped stepping the plant after a timed-out move's last sample (it
+simulated one 10 ms tick past ``max_time``): one tick less motion, 0.41 um
+here, the samples unchanged. Exact equality stays:
 the pin guards that the disturbance code paths change nothing when off."""
 
 

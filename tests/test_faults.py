@@ -26,14 +26,17 @@ from stage_twin.sensing.sensors import Measurement
 EXP1 = Pose.from_user(-100.0, 100.0, 0.0)
 
 NOMINAL_KINEMATIC = (
-    (-0.00020105120878940715, 0.00020093345018489667, 8.384137080820468e-07),
+    (-0.00020207894341941072, 0.0002019895455679171, 6.809668736642058e-07),
     (-0.00020177545338685016, 0.0002022935502777568, 7.0732100614367965e-06),
     "fde2140f074943be8a9ac66cf5bae641b593ebab3b5228067a2f7b61d4f4e8bc",
 )
 """Regression pin: final true pose, final measured pose and the SHA-256 of
 every sample column (``SAMPLE_FIELDS`` in order, float64) of
 ``run_move(MoveConfig(EXP1, plant="kinematic", max_time=3), seed=3)``,
-measured at commit bf3ac4b, before any fault code existed. The twin's own
+measured at commit bf3ac4b, before any fault code existed (the final true
+pose re-measured when the loop stopped stepping after a timed-out move's last
+sample: it is now that sample's; the samples and the measured pose are
+unchanged). The twin's own
 pin is ``test_disturbances.NOMINAL_MOVE_POSE``."""
 
 

@@ -442,7 +442,7 @@ def _drive(
     names = [*SAMPLE_FIELDS, *(f"ctl_{k}" for k in controller.status.signals())]
     n_ticks = round(config.max_time / params.control_period)
     rows = np.empty((n_ticks + 1, len(names)))  # one row per tick, the columns of ``names``
-    ticks = 0
+    n_rows = 0  # rows filled
     if recorder is not None:
         recorder.start(config, seed, plant)
 
@@ -463,7 +463,7 @@ def _drive(
         else:
             e_theta0 = abs(target[2] - plant.pose().theta)
         t0 = float(plant.sim_time)
-        for _ in range(n_ticks + 1):
+        for tick in range(n_ticks + 1):  # samples at t0, t0 + T, ..., t0 + max_time
             truth = plant.truth()
             t = plant.sim_time
             meas = apply_faults(faults, sensors.read(truth.tips, truth.y_qb), t)
@@ -473,7 +473,7 @@ def _drive(
             pose, tips = estimate.pose, meas.tips
             meas_pose = np.array((pose.x, pose.y, pose.theta))
             err = target - meas_pose
-            row = rows[ticks]  # in the order of SAMPLE_FIELDS
+            row = rows[n_rows]  # in the order of SAMPLE_FIELDS
             row[: len(SAMPLE_FIELDS)] = (
                 t,
                 status.phase,
@@ -495,7 +495,7 @@ def _drive(
                 truth.loop_residual,
             )
             row[len(SAMPLE_FIELDS) :] = tuple(status.signals().values())
-            ticks += 1
+            n_rows += 1
             if recorder is not None:
                 recorder.tick(dict(zip(names, row.tolist())), status)
             if not estimate.valid:
@@ -503,7 +503,8 @@ def _drive(
                 if invalid_ticks >= fault_ticks:
                     reason, outcome = f"stopped: sensor fault: {estimate.fault}", "sensor_fault"
                     break
-                plant.step(hold)
+                if tick < n_ticks:
+                    plant.step(hold)
                 continue
             invalid_ticks = 0
             last_valid = meas_pose
@@ -536,7 +537,8 @@ def _drive(
                 reason = f"stopped at a hardware limit: {limit}"
                 outcome = "stroke_end" if "stroke" in limit else "guide_end"
                 break
-            plant.step(u)
+            if tick < n_ticks:  # the last sample ends the move: nothing is stepped after it
+                plant.step(u)
     except SimulationError as exc:
         reason, outcome = f"stopped: {exc}", "simulation_error"
     except (SensorRangeError, ValueError) as exc:  # ValueError: Table I has no pose for the readings
@@ -558,7 +560,7 @@ def _drive(
         controller_info=controller.describe(),
         final_true=final_true,
         final_measured=meas_pose,
-        samples={k: rows[:ticks, j].copy() for j, k in enumerate(names)},
+        samples={k: rows[:n_rows, j].copy() for j, k in enumerate(names)},
         start_time=t0,
     )
     if recorder is not None:
