@@ -150,3 +150,25 @@ def test_measure_result_and_microscope_lifecycle(twin):
     with pytest.raises(RuntimeError, match="closed"):
         small.render(twin.data)
     assert camera_model(twin.model).height == pytest.approx(0.05, abs=1e-6)
+
+
+def test_mujoco_imported_first_without_a_display_is_a_python_error():
+    """mujoco imported before stage_twin picks GLFW; with no display the
+    renderer would abort the process from C. It is refused as a RuntimeError."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import mujoco\n"
+        "from stage_twin.plant.twin import Twin\n"
+        "from stage_twin.sensing.microscope import Microscope\n"
+        "try:\n"
+        "    Microscope(Twin().model)\n"
+        "except RuntimeError as e:\n"
+        "    print('refused:', e)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MUJOCO_GL")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-500:]
+    assert "refused: MuJoCo chose GLFW" in out.stdout

@@ -455,6 +455,26 @@ def form_image(
 
 
 # -- the microscope -------------------------------------------------------------------------
+def _check_gl_backend() -> None:
+    """Refuse, as a Python error, what would abort the process: MuJoCo picks its
+    OpenGL backend when it is first imported, so a script that imports mujoco
+    before stage_twin (which sets MUJOCO_GL=egl) gets GLFW, and GLFW with no
+    display kills the process from C when the renderer starts."""
+    import os
+    import sys
+
+    try:
+        from mujoco.rendering.classic import gl_context
+    except ImportError:  # another mujoco layout: nothing to check
+        return
+    backend = getattr(getattr(gl_context, "GLContext", None), "__module__", "")
+    if backend == "mujoco.glfw" and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        raise RuntimeError(
+            "MuJoCo chose GLFW for rendering but there is no display: import stage_twin before "
+            "mujoco, or set MUJOCO_GL=egl in the environment"
+        )
+
+
 class Microscope:
     """One offscreen renderer on a model's "microscope" camera, with the
     reference image at the home pose (rendered once, lazily).
@@ -508,6 +528,7 @@ class Microscope:
         ref_seed, frame_seed_ = seq.spawn(2)
         self._reference_rng = np.random.default_rng(ref_seed)
         self._frame_rng = np.random.default_rng(frame_seed_)
+        _check_gl_backend()
         self._renderer: mujoco.Renderer | None = mujoco.Renderer(model, height_px, width_px)
         self._option = mujoco.MjvOption()
         self._option.sitegroup[:] = 0
