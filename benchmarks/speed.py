@@ -18,7 +18,9 @@ control tick):
   every registered controller, logging off and with a Rerun recording to a
   temporary .rrd (as ``--save`` makes it), as physics steps per second, their
   ratio to bare ``mj_step`` measured in chunks just before and after each case
-  (median of those), and real-time factors;
+  (median of those), real-time factors, and the time spent inside ``mj_step``
+  over the wall time of the same runs (the physics' share on the very
+  trajectory each case ran: what "the loop at 0.9x of bare MuJoCo" means);
 * planner: wall time of one planning round of the shooting controller
   (``plan_moves``, ``benchmarks/planner.py``'s cases);
 * memory: peak resident memory (ru_maxrss) of a fresh ``stage-twin move``
@@ -104,8 +106,9 @@ class Settings:
     """Timed plans per planner case."""
     physics_seconds: float = 2.0
     """Simulated seconds per physics chunk (and per bare chunk of the loop section)."""
-    loop_seconds: float = 4.0
-    """Simulated seconds (``max_time``) of each closed-loop move."""
+    loop_seconds: float = 8.0
+    """Simulated seconds (``max_time``) of each closed-loop move (long enough that
+    the shooting controller's first planning rounds weigh as in a whole move)."""
     memory_seconds: float = 5.0
     """Simulated seconds of each ``stage-twin move`` of the memory section."""
     table2: tuple[str, ...] = TABLE2_DEFAULT
@@ -336,6 +339,34 @@ def twin_step_case(twin: Twin, seconds: float) -> tuple[float, float]:
     return ticks * twin.params.substeps, time.perf_counter() - t0
 
 
+class PhysicsClock:
+    """Time spent inside ``mujoco.mj_step`` by the twin (``stage_twin.plant.twin``
+    calls it through its module's ``mujoco``): installed around a case, it
+    gives the physics' share of the case's wall time on the very trajectory
+    the case ran, which a bare rate measured on another trajectory cannot."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+
+    def __enter__(self) -> PhysicsClock:
+        import stage_twin.plant.twin as twin_module
+
+        real = mujoco.mj_step
+
+        def mj_step(m: Any, d: Any, nstep: int = 1) -> None:
+            t0 = time.perf_counter()
+            real(m, d, nstep=nstep)
+            self.seconds += time.perf_counter() - t0
+
+        proxy = type("TimedMujoco", (), {"__getattr__": lambda _self, name: getattr(mujoco, name)})()
+        proxy.mj_step = mj_step
+        self._module, twin_module.mujoco = twin_module, proxy
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._module.mujoco = mujoco
+
+
 def move_case(
     controller: str, seconds: float, rrd: Path | None, microscope_hz: float | None = None
 ) -> tuple[float, float]:
@@ -389,11 +420,14 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
     rates: dict[str, list[float]] = {k: [] for k in cases}
     sims: dict[str, list[float]] = {k: [] for k in cases}
     around: dict[str, list[float]] = {k: [] for k in cases}
+    shares: dict[str, list[float]] = {k: [] for k in cases}  # time in mj_step / wall, per run
     last = bare_rate(twin, s.physics_seconds)
     for _ in range(s.loop_repeats):
         for k, fn in cases.items():
             before = last
-            steps, wall = fn(s.loop_seconds)
+            with PhysicsClock() as clock:
+                steps, wall = fn(s.loop_seconds)
+            shares[k].append(clock.seconds / wall)
             last = bare_rate(twin, s.physics_seconds)
             rates[k].append(steps / wall)
             sims[k].append(steps * dt)
@@ -413,6 +447,8 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
                 real_time=rate * dt,
             )
         )
+    for k, share in shares.items():
+        rep.add(Figure("loop", f"{k}: time in mj_step / wall, same runs", statistics.median(share), "x"))
 
 
 # -- planner --------------------------------------------------------------
