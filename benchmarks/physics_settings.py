@@ -3,6 +3,7 @@
     python benchmarks/physics_settings.py                 # speed, loop residual, creep (~2 min)
     python benchmarks/physics_settings.py --table2        # + Table II on every setting (long)
     python benchmarks/physics_settings.py --table2 --only default dt=2e-4
+    python benchmarks/physics_settings.py --cached       # + the Table II runs already cached
 
 For each setting (``SETTINGS``: the default, other timesteps with the control
 period a whole number of steps and the loops at solref = 2 timestep, and the
@@ -13,6 +14,9 @@ solver options of ``TwinParams.solver``) it measures, in one run:
   this process (the machine is shared: CPU time is less sensitive to the
   other processes than wall time), ``--repeats`` chunks interleaved over
   the settings, medians;
+* move change: how far the final pose of that 10 s move is from the
+  default's (the same measure as Table II's change, below): the open-loop
+  error of the step, no controller to amplify or hide it;
 * loop residual: the largest loop opening at the ticks of that 10 s move;
 * creep: how far the stage moves in the 10 s after that move stops (the
   PZT servos hold their set-points; the servo's lag under the friction load
@@ -22,8 +26,11 @@ solver options of ``TwinParams.solver``) it measures, in one run:
 * with ``--table2``: Table II (``run_experiment`` of Exp 1-3, 5 trials,
   ``--seed``) with every registered controller, and for each trial the change
   of its final true pose from the default setting's, same seed: max of
-  |delta O| and |delta theta| x 56 mm, nm; the worst ground-truth error of
-  the trials that settled; the largest loop residual of all ticks.
+  |delta O| and |delta theta| x 56 mm, nm, worst over all, apart for the
+  trials that settled under both settings and the others (timed out, or
+  stopped at a sensor or guide end), and per controller; how many trials
+  changed outcome; the worst ground-truth error of the trials that settled;
+  the largest loop residual of all ticks; CPU time of the Table II runs.
 
 Table II results are cached per setting in ``--out`` (JSON), so an
 interrupted study resumes; delete the folder to measure again.
@@ -35,6 +42,7 @@ import argparse
 import dataclasses
 import json
 import math
+import resource
 import statistics
 import time
 from pathlib import Path
@@ -71,6 +79,16 @@ SETTINGS: dict[str, TwinParams] = {
     "pyramidal": _solver(cone="pyramidal"),
     "tolerance=1e-6": _solver(tolerance=1e-6),
     "iterations=5": _solver(iterations=5),
+    "dt=1.7857e-4": TwinParams(timestep=0.01 / 56),
+    "dt=1.25e-4,noslip=0": TwinParams(
+        timestep=0.01 / 80, solver=dataclasses.replace(SolverParams(), noslip_iterations=0)
+    ),
+    "dt=1.5625e-4,noslip=0": TwinParams(
+        timestep=0.01 / 64, solver=dataclasses.replace(SolverParams(), noslip_iterations=0)
+    ),
+    "dt=1.5625e-4,tolerance=1e-6": TwinParams(
+        timestep=0.01 / 64, solver=dataclasses.replace(SolverParams(), tolerance=1e-6)
+    ),
 }
 """The settings compared; "default" is ``TwinParams()`` (dt 1e-4 s, elliptic cone,
 20 no-slip iterations, tolerance 1e-8, 100 iterations)."""
@@ -82,6 +100,11 @@ def describe(p: TwinParams) -> str:
         f"dt {p.timestep:g} s, {s.cone}, noslip {s.noslip_iterations}, "
         f"tol {s.tolerance:g}, iter {s.iterations}"
     )
+
+
+def _change(a: Pose, b: Pose) -> float:
+    """How far apart two poses are: max of |delta O| and |delta theta| x ``EDGE``."""
+    return max(math.hypot(b.x - a.x, b.y - a.y), abs(b.theta - a.theta) * EDGE)
 
 
 def _moved(a: Pose, b: Pose) -> float:
@@ -137,15 +160,22 @@ def accuracy(params: TwinParams) -> dict[str, Any]:
         "creep_after_move": after_move,
         "creep_from_rest": from_rest,
         "qpos": final,
+        "pose": stop,
     }
 
 
 # -- Table II ---------------------------------------------------------------
+def _cpu() -> float:
+    """CPU seconds of this process and its finished worker processes."""
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
 def table2(params: TwinParams, seed: int, workers: int) -> dict[str, Any]:
     """Final true poses, targets, outcomes and the largest loop residual of
     Table II with every controller (JSON-ready)."""
     out: dict[str, Any] = {"trials": [], "wall_s": 0.0}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     for ctl in registry.names():
         for exp in TABLE2:
             spec = load_experiment(exp)
@@ -166,22 +196,30 @@ def table2(params: TwinParams, seed: int, workers: int) -> dict[str, Any]:
                     }
                 )
     out["wall_s"] = time.perf_counter() - t0
+    out["cpu_s"] = _cpu() - c0
     return out
 
 
-def change(base: dict[str, Any], other: dict[str, Any]) -> dict[str, float]:
-    """Worst change of a trial's final true pose from ``base`` per controller
-    and over all [m]: max of |delta O| and |delta theta| x ``EDGE``."""
+def change(base: dict[str, Any], other: dict[str, Any]) -> dict[str, Any]:
+    """Worst change of a trial's final true pose from ``base`` [m]: max of
+    |delta O| and |delta theta| x ``EDGE``; per controller and over all, and
+    apart for the trials that settled under both settings ("settled") and
+    the others ("not settled": timed out or otherwise ended in either), with
+    how many trials each group holds and how many changed outcome."""
     keyed = {(t["controller"], t["experiment"], t["trial"]): t for t in base["trials"]}
     worst: dict[str, float] = {}
+    groups: dict[str, dict[str, float]] = {g: {"n": 0, "worst": 0.0} for g in ("settled", "not settled")}
+    flips = 0
     for t in other["trials"]:
         b = keyed[(t["controller"], t["experiment"], t["trial"])]
         assert b["seed"] == t["seed"]
-        d = np.subtract(t["final_true"], b["final_true"])
-        delta = max(math.hypot(d[0], d[1]), abs(d[2]) * EDGE)
+        delta = _change(Pose(*b["final_true"]), Pose(*t["final_true"]))
         worst[t["controller"]] = max(worst.get(t["controller"], 0.0), delta)
-    worst["all"] = max(worst.values())
-    return worst
+        g = groups["settled" if t["converged"] and b["converged"] else "not settled"]
+        g["n"] += 1
+        g["worst"] = max(g["worst"], delta)
+        flips += t["outcome"] != b["outcome"]
+    return {"all": max(worst.values()), "per": worst, "groups": groups, "flips": flips}
 
 
 def truth_error(result: dict[str, Any]) -> dict[str, Any]:
@@ -204,12 +242,17 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7, help="interleaved speed chunks per setting")
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated seconds per speed chunk")
     ap.add_argument("--table2", action="store_true", help="also run Table II on each setting (long)")
+    ap.add_argument(
+        "--cached",
+        action="store_true",
+        help="show the Table II columns of the settings already in --out (runs none)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2, help="worker processes for Table II")
     ap.add_argument("--out", type=Path, default=Path("runs/physics_settings"), help="Table II cache")
     args = ap.parse_args()
     names = args.only or list(SETTINGS)
-    if args.table2 and "default" not in names:
+    if (args.table2 or args.cached) and "default" not in names:
         names = ["default", *names]
     settings = {k: SETTINGS[k] for k in names}
     for k, p in settings.items():
@@ -217,13 +260,13 @@ def main() -> None:
     rates = speed(settings, args.repeats, args.seconds)
     acc = {k: accuracy(p) for k, p in settings.items()}
     results: dict[str, dict[str, Any]] = {}
-    if args.table2:
+    if args.table2 or args.cached:
         args.out.mkdir(parents=True, exist_ok=True)
         for k, p in settings.items():
             path = args.out / f"{k}.json"
             if path.is_file():
                 results[k] = json.loads(path.read_text())
-            else:
+            elif args.table2:
                 print(f"Table II, {k} ...", flush=True)
                 results[k] = table2(p, args.seed, args.workers)
                 path.write_text(json.dumps(results[k], indent=1))
@@ -234,6 +277,7 @@ def main() -> None:
         "RT x",
         "cost",
         "same bits",
+        "move change nm",
         "residual nm",
         "creep nm (move)",
         "creep nm (rest)",
@@ -241,8 +285,10 @@ def main() -> None:
     if results:
         cols += [
             "Table II change nm",
+            "settled / not settled nm",
             "per controller nm",
             "Table II residual nm",
+            "Table II CPU s",
             "settled; worst true error",
         ]
     print("| " + " | ".join(cols) + " |")
@@ -257,6 +303,7 @@ def main() -> None:
             f"{r['real_time']:.1f}",
             f"{cost:.2f}",
             same,
+            f"{_change(acc['default']['pose'], a['pose']) * 1e9:.3g}" if "default" in acc else "",
             f"{a['loop_residual'] * 1e9:.3f}",
             f"{a['creep_after_move'] * 1e9:.1f}",
             f"{a['creep_from_rest'] * 1e9:.3f}",
@@ -264,8 +311,13 @@ def main() -> None:
         if k in results:
             ch = change(results["default"], results[k])
             row.append(f"{ch['all'] * 1e9:.3g}")
-            row.append(", ".join(f"{c} {v * 1e9:.3g}" for c, v in ch.items() if c != "all"))
+            row.append(
+                "; ".join(f"{g} ({v['n']:.0f}) {v['worst'] * 1e9:.3g}" for g, v in ch["groups"].items())
+                + f"; outcome changed {ch['flips']}"
+            )
+            row.append(", ".join(f"{c} {v * 1e9:.3g}" for c, v in ch["per"].items()))
             row.append(f"{max(t['loop_residual_max'] for t in results[k]['trials']) * 1e9:.1f}")
+            row.append(f"{results[k]['cpu_s']:.0f}" if "cpu_s" in results[k] else "")
             row.append(
                 "; ".join(
                     f"{c} {e['settled']}/{e['trials']}, {e['pos'] * 1e9:.0f} nm, "
@@ -274,12 +326,13 @@ def main() -> None:
                 )
             )
         elif results:
-            row += ["", "", "", ""]
+            row += [""] * 6
         print("| " + " | ".join(row) + " |")
     print(
         "steps/s: Twin.step on the test move, CPU time, median; RT x: simulated / CPU seconds; "
         "cost: CPU per simulated second / the default's; same bits: the test move's final qpos "
-        "equals the default's bit for bit"
+        "equals the default's bit for bit; move change: its final pose from the default's "
+        "(max of |delta O| and |delta theta| x 56 mm)"
     )
 
 
