@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from stage_twin.geometry import Pose
+from stage_twin.geometry import Pose, points_of_pose
 from stage_twin.loop import MoveConfig, run_move
 from stage_twin.report.recorder import RerunRecorder
 from stage_twin.report.recording_args import (
@@ -144,6 +144,52 @@ def test_scalars_equal_the_run(short_run):
     np.testing.assert_allclose(ex, (result.config.target.x - s["x_meas"]) * 1e6, atol=1e-9)
 
 
+MOVING = ("stage", "tips", "hinges", "cor_A", "T", "points", "circle_pq", "pq", "pzt1", "pzt2", "carriages")
+"""The scene entities logged at every scene tick."""
+
+
+def test_scene_has_one_row_per_scene_tick_at_the_logged_state(short_run):
+    """Every moving scene entity: one row per scene tick (every 5 ticks, and the
+    last), on the scalars' sim_time; the positions drawn (mm) are those of the
+    logged state; what never changes (labels, colours, radii, sizes) is static."""
+    _path, result, _rec, (temporal, static, _reader) = short_run
+    s = result.samples
+    n = len(s["t"])
+    scene_ticks = sorted({*range(0, n, 5), n - 1})
+    for name in MOVING:
+        d = temporal[f"/scene/{name}"]
+        assert d["tick"] == scene_ticks, name
+        np.testing.assert_allclose(d["sim_time"], s["t"][scene_ticks], atol=1e-9, err_msg=name)
+        assert not any(
+            k.endswith((":labels", ":colors", ":radii", ":half_sizes", ":fill_mode")) for k in d
+        ), name
+    assert static["/scene/tips"]["Points3D:labels"] == [["P", "Q"]]
+    assert static["/scene/pzt1"]["Boxes3D:half_sizes"] == [[[12.0, 6.0, 3.0]]]
+    mm = 1e3
+    tips = temporal["/scene/tips"]["Points3D:positions"]
+    stage = temporal["/scene/stage"]
+    carriages = temporal["/scene/carriages"]["Boxes3D:centers"]
+    circles = temporal["/scene/circle_pq"]["LineStrips3D:strips"]
+    g = result.config.twin.geometry
+    for row, tick in enumerate(scene_ticks):
+        pose = Pose(s["x"][tick], s["y"][tick], s["theta"][tick])
+        pts = points_of_pose(pose, g)
+        want = [[*(pts["P"] * mm), 12.0], [*(pts["Q"] * mm), 12.0]]
+        np.testing.assert_allclose(tips[row], want, rtol=1e-6, atol=1e-6, err_msg=f"tips at tick {tick}")
+        np.testing.assert_allclose(carriages[row], [[*w[:2], 6.0] for w in want], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(
+            stage["Transform3D:translation"][row], [[pose.x * mm, pose.y * mm, 0.0]], atol=1e-6
+        )
+        assert stage["Transform3D:rotation_axis_angle"][row][0]["angle"] == pytest.approx(
+            pose.theta, abs=1e-7
+        )
+        (circle,) = circles[row]
+        radius = np.hypot(*(np.asarray(circle)[:, :2] - pts["M"] * mm).T)
+        np.testing.assert_allclose(radius, float(pts["r"]) * mm, rtol=1e-5)
+    # The overlay of each microscope image: the sample point, at the image's tick.
+    assert temporal["/microscope/sample"]["tick"] == temporal["/microscope/image"]["tick"]
+
+
 def test_summary_microscope_and_outcome_logged(short_run):
     _path, result, rec, (temporal, _static, _reader) = short_run
     summary = json.loads(temporal["/run/summary"]["TextDocument:text"][-1][0].strip("`\njson"))
@@ -215,6 +261,7 @@ def test_exception_midway_closes_the_file_and_logs_it(tmp_path):
     temporal, _static, _ = read_rrd(path)
     ticks, x = series(temporal, "/state/x_um")  # buffered scalars were flushed on close
     assert len(x) == 40 and ticks[-1] == 39
+    assert temporal["/scene/tips"]["tick"] == list(range(0, 40, 5))  # and so was the scene
     logs = texts(temporal)
     assert any(lv == "ERROR" and "sensor cable pulled" in tx for lv, tx in logs)
     assert rec._closed

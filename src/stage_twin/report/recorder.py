@@ -37,6 +37,10 @@ z up; ``report.scene``)::
     microscope/{x_um, y_um, theta_deg}                image-measured pose of O
     microscope/error/{x_um, y_um, theta_deg}          image minus truth
 
+Cost: the scalars and the scene are buffered and go out every ``flush_every``
+ticks as columns, one ``send_columns`` per entity; what never changes of the
+scene (labels, colours, radii, sizes) is logged once, static.
+
 Robustness: ``finish`` always flushes and closes the stream. Used as a
 context manager, ``__exit__`` also closes it, and if the block raised, logs
 the exception to ``run/log`` at ERROR level first: a run that dies midway
@@ -64,7 +68,7 @@ from ..geometry import Pose, alpha_of_pose
 from ..params import ParameterError
 from ..units import PER_M_NM, PER_M_UM
 from .blueprint import SHOWN, default_blueprint, signal_path
-from .scene import log_scene, log_static_scene
+from .scene import SceneColumns, log_static_scene
 
 __all__ = [
     "APP_ID",
@@ -192,8 +196,9 @@ class RerunRecorder:
         ``microscope_hz`` is given (converted with the run's control period).
     scene_every: log the 3D scene every N ticks (default 5 = 20 Hz) and at
         the last tick; scalars are logged for every tick.
-    flush_every: scalars are buffered and sent as columns every N ticks
-        (and by ``close``; a run that stops or raises loses nothing).
+    flush_every: the scalars and the scene are buffered and sent as columns
+        every N ticks (and by ``close``; a run that stops or raises loses
+        nothing).
     """
 
     def __init__(
@@ -242,6 +247,7 @@ class RerunRecorder:
         self._buf: dict[str, list[float]] = {}
         self._buf_ticks: list[int] = []
         self._buf_times: list[float] = []
+        self._scene_rows: SceneColumns | None = None
         self._last_sample: dict[str, float] | None = None
         self._last_scene_tick = -1
         self._tick = 0
@@ -298,7 +304,7 @@ class RerunRecorder:
         if self._closed:
             return
         try:
-            self._flush_scalars()
+            self._flush()
         finally:
             self._closed = True
         try:
@@ -326,6 +332,7 @@ class RerunRecorder:
             self._microscope_enabled = False
         self.stream.send_blueprint(default_blueprint(status, microscope=self._microscope_enabled))
         log_static_scene(self.stream, plant.scene())
+        self._scene_rows = SceneColumns(config.twin.geometry)
         period = config.twin.control_period
         if self.microscope_hz is not None:
             self.microscope_every = (
@@ -392,8 +399,6 @@ class RerunRecorder:
         self._buf_times.append(float(s["t"]))
         for path, v in scalars.items():
             self._buf.setdefault(path, []).append(float(v))
-        if len(self._buf_ticks) >= self.flush_every:
-            self._flush_scalars()
         self._last_sample = s
         phase = int(s["phase"])
         if phase != self._phase:
@@ -408,6 +413,8 @@ class RerunRecorder:
             self._scene(pose, s, i)
         if self._microscope_enabled and self.microscope_every > 0 and i % self.microscope_every == 0:
             self._microscope(pose)
+        if len(self._buf_ticks) >= self.flush_every:
+            self._flush()
 
     def next_move(self, config: Any, text: str = "") -> None:
         """Go on with another move in the same recording (a tour): the timelines
@@ -472,11 +479,16 @@ class RerunRecorder:
     def _phase_name(self, phase: int) -> str:
         return f"{phase} ({self._phases[phase]})" if phase in self._phases else str(phase)
 
-    def _flush_scalars(self) -> None:
-        """Send the buffered per-tick scalars as columns (one chunk per entity)."""
+    def _flush(self) -> None:
+        """Send the buffered per-tick scalars and the scene rows as columns
+        (one ``send_columns`` per entity)."""
         import rerun as rr
 
-        if self._closed or not self._buf_ticks:
+        if self._closed:
+            return
+        if self._scene_rows is not None:
+            self._scene_rows.send(self.stream)
+        if not self._buf_ticks:
             return
         idx = [
             rr.TimeColumn("tick", sequence=np.asarray(self._buf_ticks, np.int64)),
@@ -509,7 +521,8 @@ class RerunRecorder:
 
     def _scene(self, pose: Pose, s: dict[str, float], i: int) -> None:
         self._last_scene_tick = i
-        log_scene(self.stream, pose, s, self._plant.hinge_points(), self._config.twin.geometry)
+        assert self._scene_rows is not None
+        self._scene_rows.add(i, s["t"], pose, s, self._plant.hinge_points())
 
     def _microscope(self, pose: Pose, rng: Any = None) -> Any:
         import rerun as rr
