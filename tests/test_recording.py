@@ -267,6 +267,32 @@ def test_exception_midway_closes_the_file_and_logs_it(tmp_path):
     assert rec._closed
 
 
+def _values(a):
+    return (a.cast(pa.int64()) if pa.types.is_duration(a.type) else a).to_pylist()
+
+
+def test_columns_given_to_rerun_are_not_written_afterwards(tmp_path):
+    """rerun-sdk 0.41 takes the numpy buffers of ``send_columns`` without copying and
+    encodes them later: every array the recorder sends must keep its values (the
+    recorder reuses its tick buffer; a view of it once made ticks of the file wrong)."""
+    rec = RerunRecorder(tmp_path / "spy.rrd", microscope_every=20, flush_every=7)
+    send, sent = rec.stream.send_columns, []
+
+    def spy(entity, indexes, columns, **kw):
+        indexes, columns = list(indexes), list(columns)
+        arrays = [c.as_arrow_array() for c in [*indexes, *columns]]
+        sent.append((entity, arrays, [_values(a) for a in arrays]))
+        return send(entity, indexes=indexes, columns=columns, **kw)
+
+    rec.stream.send_columns = spy  # type: ignore[method-assign]
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.6, hold_time=0.2)
+    with rec:
+        run_move(config, recorder=rec)
+    assert {"/state/x_um", "/scene/tips"} <= {"/" + e for e, _, _ in sent}
+    for entity, arrays, values in sent:
+        assert [_values(a) for a in arrays] == values, entity
+
+
 def test_kinematic_plant_has_no_images(tmp_path):
     path = tmp_path / "kin.rrd"
     config = MoveConfig(target=Pose.from_user(-20, 20, 0), plant="kinematic", max_time=0.5, hold_time=0.0)

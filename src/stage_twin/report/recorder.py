@@ -37,9 +37,10 @@ z up; ``report.scene``)::
     microscope/{x_um, y_um, theta_deg}                image-measured pose of O
     microscope/error/{x_um, y_um, theta_deg}          image minus truth
 
-Cost: the scalars and the scene are buffered and go out every ``flush_every``
-ticks as columns, one ``send_columns`` per entity; what never changes of the
-scene (labels, colours, radii, sizes) is logged once, static.
+Cost: per tick, ``tick`` copies the sample into a row of a buffer; every
+``flush_every`` ticks the rows go out as columns, one ``send_columns`` per
+entity (the scene with them, its labels, colours and sizes logged once,
+static). The stream's time is set only for what is logged row by row.
 
 Robustness: ``finish`` always flushes and closes the stream. Used as a
 context manager, ``__exit__`` also closes it, and if the block raised, logs
@@ -53,7 +54,7 @@ import dataclasses
 import errno
 import ipaddress
 import logging
-import math
+import operator
 import socket
 import traceback
 from pathlib import Path
@@ -123,6 +124,33 @@ SERIES_STYLE = {
 """Legend name and colour of each plotted series."""
 
 SIGNAL_COLORS = [(44, 160, 44), (255, 127, 14), (31, 119, 180), (148, 103, 189)]
+
+SAMPLE_KEYS = (
+    "t",
+    "x",
+    "y",
+    "theta",
+    "x_meas",
+    "y_meas",
+    "theta_meas",
+    "u1",
+    "u2",
+    "phase",
+    "loop_residual",
+    "x_q",
+    "x_q_meas",
+    "y_p",
+    "y_p_meas",
+    "y_qb",
+    "y_qb_meas",
+)
+"""The sample fields a buffered row keeps (then the target and the controller's signals)."""
+_COL = {k: j for j, k in enumerate(SAMPLE_KEYS)}
+_TARGET = len(SAMPLE_KEYS)
+"""Column of the target's x in a buffered row (y, theta follow; then the signals)."""
+_sample_values = operator.itemgetter(*SAMPLE_KEYS)
+SENSORS = (("x_q", "x_q", "x_q_meas"), ("y_p", "y_p", "y_p_meas"), ("y_qb", "y_qb", "y_qb_meas"))
+"""(entity, true, measured) sample keys of each sensor."""
 
 
 def check_connect_url(url: str, what: str = "--connect") -> str:
@@ -244,10 +272,19 @@ class RerunRecorder:
         self._closed = False
         self.scene_every = max(1, int(scene_every))
         self.flush_every = max(1, int(flush_every))
-        self._buf: dict[str, list[float]] = {}
-        self._buf_ticks: list[int] = []
-        self._buf_times: list[float] = []
+        # Scalars: one row per tick (SAMPLE_KEYS, target, signals), sent as columns by _flush.
+        self._rows = np.empty((0, 0))
+        self._ticks = np.empty(0, np.int64)
+        self._n = 0
+        self._target = (0.0, 0.0, 0.0)
+        self._status_type: type | None = None
+        self._signals: list[tuple[str, float]] = []
+        """(entity path, factor from SI) of each controller signal, in ``Status.signals`` order."""
         self._scene_rows: SceneColumns | None = None
+        self._now: tuple[int, float] = (0, 0.0)
+        """(tick, sim_time) of the latest tick: what a log call is stamped with."""
+        self._stamped: tuple[int, float] | None = None
+        """The (tick, sim_time) the stream's time was last set to (``_stamp``)."""
         self._last_sample: dict[str, float] | None = None
         self._last_scene_tick = -1
         self._tick = 0
@@ -333,6 +370,7 @@ class RerunRecorder:
         self.stream.send_blueprint(default_blueprint(status, microscope=self._microscope_enabled))
         log_static_scene(self.stream, plant.scene())
         self._scene_rows = SceneColumns(config.twin.geometry)
+        self._target = (config.target.x, config.target.y, config.target.theta)
         period = config.twin.control_period
         if self.microscope_hz is not None:
             self.microscope_every = (
@@ -345,7 +383,7 @@ class RerunRecorder:
             static=True,
         )
         self._series_styles(status)
-        self._time(0, 0.0)
+        self._now = (0, 0.0)
         t = config.target.to_user()
         self._log_text(
             f"start: target [{t[0]:.3f} um, {t[1]:.3f} um, {t[2]:.5f} deg], "
@@ -356,49 +394,20 @@ class RerunRecorder:
     def tick(self, sample: dict[str, float], status: Status) -> None:
         s = sample
         i = self._tick
-        self._tick += 1
-        self._time(i, s["t"])
-        g = self._config.twin.geometry
-        pose = Pose(s["x"], s["y"], s["theta"])
-        tgt = self._config.target
-        deg = math.degrees
-        scalars = {
-            "state/x_um": s["x"] * UM,
-            "state/y_um": s["y"] * UM,
-            "state/theta_deg": deg(s["theta"]),
-            "state/alpha_deg": deg(alpha_of_pose(pose, g)),
-            "state/x_meas_um": s["x_meas"] * UM,
-            "state/y_meas_um": s["y_meas"] * UM,
-            "state/theta_meas_deg": deg(s["theta_meas"]),
-            "target/x_um": tgt.x * UM,
-            "target/y_um": tgt.y * UM,
-            "target/theta_deg": deg(tgt.theta),
-            "errors/e_x_um": (tgt.x - s["x_meas"]) * UM,
-            "errors/e_y_um": (tgt.y - s["y_meas"]) * UM,
-            "errors/e_theta_deg": deg(tgt.theta - s["theta_meas"]),
-            "errors/true/e_x_um": (tgt.x - s["x"]) * UM,
-            "errors/true/e_y_um": (tgt.y - s["y"]) * UM,
-            "errors/true/e_theta_deg": deg(tgt.theta - s["theta"]),
-            "inputs/u1_um_s": s["u1"] * UM,
-            "inputs/u2_um_s": s["u2"] * UM,
-            "controller/phase": s["phase"],
-            "plant/loop_residual_nm": s["loop_residual"] * PER_M_NM,
-        }
-        for name, value in status.signals().items():
-            unit = status.UNITS.get(name, "")
-            scalars[signal_path(name, unit)] = value * SHOWN[unit][1]
-        for name, true_k, meas_k in (
-            ("x_q", "x_q", "x_q_meas"),
-            ("y_p", "y_p", "y_p_meas"),
-            ("y_qb", "y_qb", "y_qb_meas"),
-        ):
-            scalars[f"sensors/{name}/true_um"] = s[true_k] * UM
-            scalars[f"sensors/{name}/meas_um"] = s[meas_k] * UM
-            scalars[f"sensors/{name}/error_um"] = (s[meas_k] - s[true_k]) * UM
-        self._buf_ticks.append(i)
-        self._buf_times.append(float(s["t"]))
-        for path, v in scalars.items():
-            self._buf.setdefault(path, []).append(float(v))
+        self._tick = i + 1
+        self._now = (i, s["t"])
+        if type(status) is not self._status_type:
+            self._layout(status)
+        k = self._n
+        if k == len(self._ticks):
+            self._grow()
+        self._ticks[k] = i
+        row = self._rows[k]
+        row[:_TARGET] = _sample_values(s)
+        row[_TARGET : _TARGET + 3] = self._target
+        if self._signals:
+            row[_TARGET + 3 :] = tuple(status.signals().values())
+        self._n = k + 1
         self._last_sample = s
         phase = int(s["phase"])
         if phase != self._phase:
@@ -410,16 +419,17 @@ class RerunRecorder:
                 )
             self._phase = phase
         if i % self.scene_every == 0:
-            self._scene(pose, s, i)
+            self._scene(s, i)
         if self._microscope_enabled and self.microscope_every > 0 and i % self.microscope_every == 0:
-            self._microscope(pose)
-        if len(self._buf_ticks) >= self.flush_every:
+            self._microscope(Pose(s["x"], s["y"], s["theta"]))
+        if self._n >= self.flush_every:
             self._flush()
 
     def next_move(self, config: Any, text: str = "") -> None:
         """Go on with another move in the same recording (a tour): the timelines
         run on, target and errors follow ``config`` from the next tick."""
         self._config = config
+        self._target = (config.target.x, config.target.y, config.target.theta)
         t = config.target.to_user()
         self._log_text(
             f"next move{': ' + text if text else ''}: target [{t[0]:.3f} um, {t[1]:.3f} um, {t[2]:.5f} deg]",
@@ -431,8 +441,7 @@ class RerunRecorder:
         image behind an "I" measurement, whatever the rate) and its outcome;
         the stream stays open. Returns the image pose (None without a microscope)."""
         if self._last_sample is not None and self._last_scene_tick != self._tick - 1:
-            s = self._last_sample
-            self._scene(Pose(s["x"], s["y"], s["theta"]), s, self._tick - 1)
+            self._scene(self._last_sample, self._tick - 1)
         image = None
         if self._microscope_enabled and self._tick > 0:
             image = self._microscope(Pose(*map(float, result.final_true)))
@@ -448,8 +457,7 @@ class RerunRecorder:
         try:
             self.result = result
             if self._last_sample is not None and self._last_scene_tick != self._tick - 1:
-                s = self._last_sample
-                self._scene(Pose(s["x"], s["y"], s["theta"]), s, self._tick - 1)
+                self._scene(self._last_sample, self._tick - 1)
             if self._microscope_enabled and self._tick > 0:
                 # The final state, whatever the rate: the image behind an "I" row
                 # (with the shot noise of ``measure_result``'s frame).
@@ -460,6 +468,7 @@ class RerunRecorder:
             summary = result.summary()
             if self.final_image_pose is not None:
                 summary["image"] = self.final_image_pose.to_user()
+            self._stamp()
             self.stream.log(
                 "run/summary",
                 rr.TextDocument(
@@ -479,34 +488,101 @@ class RerunRecorder:
     def _phase_name(self, phase: int) -> str:
         return f"{phase} ({self._phases[phase]})" if phase in self._phases else str(phase)
 
-    def _flush(self) -> None:
-        """Send the buffered per-tick scalars and the scene rows as columns
-        (one ``send_columns`` per entity)."""
-        import rerun as rr
+    def _layout(self, status: Status) -> None:
+        """The row layout for ``status``'s signals (at the first tick, and again
+        should the status type change: the rows so far are flushed first)."""
+        self._flush()
+        self._status_type = type(status)
+        self._signals = []
+        for name in status.signals():
+            unit = status.UNITS.get(name, "")
+            self._signals.append((signal_path(name, unit), SHOWN[unit][1]))
+        self._rows = np.empty((0, _TARGET + 3 + len(self._signals)))
+        self._ticks = np.empty(0, np.int64)
 
+    def _grow(self) -> None:
+        """Room for more buffered rows (``flush_every`` of them, or twice as many as now)."""
+        size = max(min(self.flush_every, 1024), 2 * len(self._ticks))
+        rows = np.empty((size, self._rows.shape[1]))
+        ticks = np.empty(size, np.int64)
+        rows[: self._n], ticks[: self._n] = self._rows[: self._n], self._ticks[: self._n]
+        self._rows, self._ticks = rows, ticks
+
+    def _flush(self) -> None:
+        """Send what is buffered as columns, one ``send_columns`` per entity: the
+        per-tick scalars and the scene rows."""
         if self._closed:
             return
+        if self._n:
+            self._flush_scalars()
         if self._scene_rows is not None:
             self._scene_rows.send(self.stream)
-        if not self._buf_ticks:
-            return
-        idx = [
-            rr.TimeColumn("tick", sequence=np.asarray(self._buf_ticks, np.int64)),
-            rr.TimeColumn("sim_time", duration=np.asarray(self._buf_times, float)),
-        ]
-        for path, vals in self._buf.items():
-            self.stream.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(vals)))
-        self._buf = {}
-        self._buf_ticks, self._buf_times = [], []
 
-    def _time(self, i: int, t: float) -> None:
-        self.stream.set_time("tick", sequence=i)
-        self.stream.set_time("sim_time", duration=float(t))
+    def _scalar_columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Entity path -> values (um, deg, um/s, nm) of the buffered ``rows``."""
+        c = {k: rows[:, j] for k, j in _COL.items()}
+        tx, ty, tth = rows[:, _TARGET], rows[:, _TARGET + 1], rows[:, _TARGET + 2]
+        deg = np.degrees
+        pose = Pose(*rows[:, [_COL["x"], _COL["y"], _COL["theta"]]].T)
+        out = {
+            "state/x_um": c["x"] * UM,
+            "state/y_um": c["y"] * UM,
+            "state/theta_deg": deg(c["theta"]),
+            "state/alpha_deg": deg(alpha_of_pose(pose, self._config.twin.geometry)),
+            "state/x_meas_um": c["x_meas"] * UM,
+            "state/y_meas_um": c["y_meas"] * UM,
+            "state/theta_meas_deg": deg(c["theta_meas"]),
+            "target/x_um": tx * UM,
+            "target/y_um": ty * UM,
+            "target/theta_deg": deg(tth),
+            "errors/e_x_um": (tx - c["x_meas"]) * UM,
+            "errors/e_y_um": (ty - c["y_meas"]) * UM,
+            "errors/e_theta_deg": deg(tth - c["theta_meas"]),
+            "errors/true/e_x_um": (tx - c["x"]) * UM,
+            "errors/true/e_y_um": (ty - c["y"]) * UM,
+            "errors/true/e_theta_deg": deg(tth - c["theta"]),
+            "inputs/u1_um_s": c["u1"] * UM,
+            "inputs/u2_um_s": c["u2"] * UM,
+            "controller/phase": c["phase"],
+            "plant/loop_residual_nm": c["loop_residual"] * PER_M_NM,
+        }
+        for j, (path, factor) in enumerate(self._signals):
+            out[path] = rows[:, _TARGET + 3 + j] * factor
+        for name, true_k, meas_k in SENSORS:
+            out[f"sensors/{name}/true_um"] = c[true_k] * UM
+            out[f"sensors/{name}/meas_um"] = c[meas_k] * UM
+            out[f"sensors/{name}/error_um"] = (c[meas_k] - c[true_k]) * UM
+        return out
+
+    def _flush_scalars(self) -> None:
+        import rerun as rr
+
+        n = self._n
+        # Copies: rerun-sdk 0.41 takes numpy buffers without copying and encodes them
+        # later, on its own thread; the buffer rows are overwritten from the next tick on.
+        rows, ticks = self._rows[:n].copy(), self._ticks[:n].copy()
+        idx = [
+            rr.TimeColumn("tick", sequence=ticks),
+            rr.TimeColumn("sim_time", duration=rows[:, _COL["t"]].copy()),
+        ]
+        for path, vals in self._scalar_columns(rows).items():
+            self.stream.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+        self._n = 0
+
+    def _stamp(self) -> None:
+        """Set the stream's time to the latest tick, for a ``log`` call (the
+        columns carry their own times; most ticks log nothing)."""
+        if self._stamped != self._now:
+            i, t = self._now
+            self.stream.set_time("tick", sequence=i)
+            self.stream.set_time("sim_time", duration=float(t))
+            self._stamped = self._now
 
     def _log_text(self, text: str, level: str) -> None:
         import rerun as rr
 
         if not self._closed:
+            self._stamp()
             self.stream.log("run/log", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
     def _series_styles(self, status: type[Status]) -> None:
@@ -519,10 +595,10 @@ class RerunRecorder:
             width = 1.0 if path.startswith("target/") else 2.0
             self.stream.log(path, rr.SeriesLines(names=name, colors=[color], widths=width), static=True)
 
-    def _scene(self, pose: Pose, s: dict[str, float], i: int) -> None:
+    def _scene(self, s: dict[str, float], i: int) -> None:
         self._last_scene_tick = i
         assert self._scene_rows is not None
-        self._scene_rows.add(i, s["t"], pose, s, self._plant.hinge_points())
+        self._scene_rows.add(i, s["t"], Pose(s["x"], s["y"], s["theta"]), s, self._plant.hinge_points())
 
     def _microscope(self, pose: Pose, rng: Any = None) -> Any:
         import rerun as rr
@@ -545,6 +621,7 @@ class RerunRecorder:
             self._microscope_enabled = False
             return None
         image = rr.Image(img)
+        self._stamp()
         self.stream.log(
             "microscope/image", image.compress(jpeg_quality=self.jpeg_quality) if self.jpeg_quality else image
         )
