@@ -288,7 +288,7 @@ def test_columns_given_to_rerun_are_not_written_afterwards(tmp_path):
     config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.6, hold_time=0.2)
     with rec:
         run_move(config, recorder=rec)
-    assert {"/state/x_um", "/scene/tips"} <= {"/" + e for e, _, _ in sent}
+    assert {"/state/x_um", "/scene/tips", "/microscope/sample"} <= {"/" + e for e, _, _ in sent}
     for entity, arrays, values in sent:
         assert [_values(a) for a in arrays] == values, entity
 

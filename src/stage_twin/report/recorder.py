@@ -39,8 +39,7 @@ z up; ``report.scene``)::
 
 Cost: per tick, ``tick`` copies the sample into a row of a buffer; every
 ``flush_every`` ticks the rows go out as columns, one ``send_columns`` per
-entity (the scene with them, its labels, colours and sizes logged once,
-static). The stream's time is set only for what is logged row by row.
+entity (the scene with them, its labels, colours and sizes logged once, static).
 
 Robustness: ``finish`` always flushes and closes the stream. Used as a
 context manager, ``__exit__`` also closes it, and if the block raised, logs
@@ -52,6 +51,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import io
 import ipaddress
 import logging
 import operator
@@ -69,7 +69,7 @@ from ..geometry import Pose, alpha_of_pose
 from ..params import ParameterError
 from ..units import PER_M_NM, PER_M_UM
 from .blueprint import SHOWN, default_blueprint, signal_path
-from .scene import SceneColumns, log_static_scene
+from .scene import SceneColumns, log_static_scene, time_columns
 
 __all__ = [
     "APP_ID",
@@ -224,9 +224,10 @@ class RerunRecorder:
         ``microscope_hz`` is given (converted with the run's control period).
     scene_every: log the 3D scene every N ticks (default 5 = 20 Hz) and at
         the last tick; scalars are logged for every tick.
-    flush_every: the scalars and the scene are buffered and sent as columns
-        every N ticks (and by ``close``; a run that stops or raises loses
-        nothing).
+    flush_every: the scalars, the scene and the microscope's measurements
+        are buffered and sent as columns every N ticks (and by ``close``; a
+        run that stops or raises loses nothing); the images and the text
+        log are logged as they come.
     """
 
     def __init__(
@@ -281,6 +282,11 @@ class RerunRecorder:
         self._signals: list[tuple[str, float]] = []
         """(entity path, factor from SI) of each controller signal, in ``Status.signals`` order."""
         self._scene_rows: SceneColumns | None = None
+        self._mic_pose: list[tuple[Any, ...]] = []
+        """(tick, time, x_um, y_um, theta_deg, and image - truth of each) of each valid frame."""
+        self._mic_sample: list[tuple[int, float, np.ndarray]] = []
+        self._mic_markers: list[tuple[int, float, np.ndarray]] = []
+        self._mic_styled = False
         self._now: tuple[int, float] = (0, 0.0)
         """(tick, sim_time) of the latest tick: what a log call is stamped with."""
         self._stamped: tuple[int, float] | None = None
@@ -510,13 +516,15 @@ class RerunRecorder:
 
     def _flush(self) -> None:
         """Send what is buffered as columns, one ``send_columns`` per entity: the
-        per-tick scalars and the scene rows."""
+        per-tick scalars, the scene rows and the microscope's measurements."""
         if self._closed:
             return
         if self._n:
             self._flush_scalars()
         if self._scene_rows is not None:
             self._scene_rows.send(self.stream)
+        if self._mic_sample or self._mic_pose:
+            self._flush_microscope()
 
     def _scalar_columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         """Entity path -> values (um, deg, um/s, nm) of the buffered ``rows``."""
@@ -569,6 +577,34 @@ class RerunRecorder:
             self.stream.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
         self._n = 0
 
+    def _flush_microscope(self) -> None:
+        import rerun as rr
+
+        send = self.stream.send_columns
+        if self._mic_sample:
+            ticks, times, px = zip(*self._mic_sample)
+            send(
+                "microscope/sample",
+                indexes=time_columns(ticks, times),
+                columns=rr.Points2D.columns(positions=np.stack(px)),
+            )
+        if self._mic_markers:
+            ticks, times, marks = zip(*self._mic_markers)
+            send(
+                "microscope/markers",
+                indexes=time_columns(ticks, times),
+                columns=rr.Points2D.columns(positions=np.concatenate(marks)).partition(
+                    [len(m) for m in marks]
+                ),
+            )
+        if self._mic_pose:
+            cols = np.array([r[2:] for r in self._mic_pose])
+            idx = time_columns([r[0] for r in self._mic_pose], [r[1] for r in self._mic_pose])
+            for j, k in enumerate(("x_um", "y_um", "theta_deg")):
+                send(f"microscope/{k}", indexes=idx, columns=rr.Scalars.columns(scalars=cols[:, j]))
+                send(f"microscope/error/{k}", indexes=idx, columns=rr.Scalars.columns(scalars=cols[:, 3 + j]))
+        self._mic_sample, self._mic_markers, self._mic_pose = [], [], []
+
     def _stamp(self) -> None:
         """Set the stream's time to the latest tick, for a ``log`` call (the
         columns carry their own times; most ticks log nothing)."""
@@ -620,27 +656,39 @@ class RerunRecorder:
             self._log_text(f"microscope disabled: {type(exc).__name__}: {exc}", "WARN")
             self._microscope_enabled = False
             return None
-        image = rr.Image(img)
+        if not self._mic_styled:
+            self._mic_styled = True
+            self.stream.log(
+                "microscope/sample",
+                rr.Points2D.from_fields(radii=4.0, colors=[(0, 200, 0)], labels=["sample (Eq. 29)"]),
+                static=True,
+            )
+            self.stream.log(
+                "microscope/markers", rr.Points2D.from_fields(radii=3.0, colors=[(255, 200, 0)]), static=True
+            )
         self._stamp()
-        self.stream.log(
-            "microscope/image", image.compress(jpeg_quality=self.jpeg_quality) if self.jpeg_quality else image
-        )
-        self.stream.log(
-            "microscope/sample",
-            rr.Points2D(
-                [stage_point_pixel(self._scope.camera, pose)],
-                radii=4.0,
-                colors=[(0, 200, 0)],
-                labels=["sample (Eq. 29)"],
-            ),
-        )
+        self.stream.log("microscope/image", self._image(img))
+        i, t = self._now
+        self._mic_sample.append((i, t, stage_point_pixel(self._scope.camera, pose)))
         markers = meas.pixels
         if markers is not None and len(markers):
-            self.stream.log("microscope/markers", rr.Points2D(markers, radii=3.0, colors=[(255, 200, 0)]))
+            self._mic_markers.append((i, t, np.asarray(markers, np.float64).reshape(-1, 2)))
         if meas.valid:
             m = meas.to_user()
-            t = pose.to_user()
-            for k, v, tv in zip(("x_um", "y_um", "theta_deg"), m, t):
-                self.stream.log(f"microscope/{k}", rr.Scalars(v))
-                self.stream.log(f"microscope/error/{k}", rr.Scalars(v - tv))
+            truth = pose.to_user()
+            self._mic_pose.append((i, t, *m, *(v - tv for v, tv in zip(m, truth))))
         return meas
+
+    def _image(self, img: np.ndarray) -> Any:
+        """The frame as logged: a JPEG of ``jpeg_quality`` (encoded by PIL with
+        the settings ``rr.Image.compress`` uses, the same bytes without its
+        round trip through Arrow), or the raw image with ``jpeg_quality`` 0."""
+        import rerun as rr
+
+        if not self.jpeg_quality:
+            return rr.Image(img)
+        from PIL import Image
+
+        out = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(img)).save(out, format="JPEG", quality=self.jpeg_quality)
+        return rr.EncodedImage(contents=out.getvalue(), media_type="image/jpeg")
