@@ -475,8 +475,12 @@ def section_planner(s: Settings, rep: Report) -> None:
 
 # -- child processes --------------------------------------------------------
 LAUNCHER = """
-import json, os, sys, time
+import ctypes, json, os, resource, sys, time
 out, cmd = sys.argv[1], sys.argv[2:]
+try:  # orphaned descendants (a fork server and its workers) come to this process to be reaped
+    ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
+except (OSError, AttributeError):
+    pass
 t0 = time.perf_counter()
 pid = os.fork()
 if pid == 0:
@@ -484,8 +488,14 @@ if pid == 0:
         os.execvp(cmd[0], cmd)
     finally:
         os._exit(127)
-_, status, ru = os.wait4(pid, 0)
+_, status, _ = os.wait4(pid, 0)
 wall = time.perf_counter() - t0
+while True:  # every descendant, so that its CPU and memory are counted
+    try:
+        os.wait()
+    except ChildProcessError:
+        break
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
 code = os.waitstatus_to_exitcode(status)
 cpu = ru.ru_utime + ru.ru_stime
 with open(out, "w") as f:
@@ -495,7 +505,9 @@ with open(out, "w") as f:
 starts with the peak RSS of the one it was forked from (the kernel carries the
 parent's high-water mark through fork and exec into ru_maxrss), so the
 benchmark, itself a few hundred MB, does not fork the measured process: this
-small launcher does."""
+small launcher does. It is a child subreaper (Linux), so worker processes
+started by a fork server, which are not the command's own children, are
+reaped by it and their CPU counted."""
 
 
 @dataclass

@@ -59,7 +59,6 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy.optimize import minimize
 
 from stage_twin.geometry import Pose, limit_value_jacobian, limit_values
 from stage_twin.kinematics import PassiveModel, integrate_path
@@ -270,6 +269,8 @@ def plan_path(
     warm, _, _ = _plan(model, start, target, segments, g, 30, phase, keep_clear)
     scale = max(float(np.abs(warm).max()), 1e-7)  # [m]: the solver's variables are moves / scale
     optimised, moves = False, warm
+    from scipy.optimize import minimize  # here, not at import: scipy.optimize takes 0.6 s to load
+
     for _ in range(3):  # the substep counts are held during a solve; solve again if they grew
         counts = _counts(moves)
         problem = _Problem(model, p0, goal, counts, scale, lo_in, hi_in, g)
