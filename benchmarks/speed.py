@@ -28,7 +28,8 @@ control tick):
   ``--microscope-hz 0``) and the recording's size per simulated second;
 * parallel: wall time of ``stage-twin reproduce table2 --controller NAME`` with
   ``--workers 1`` and ``--workers 2`` and of ``stage-twin sweep
-  experiments/sweep_small.toml`` with 1 and 2 workers, each a fresh process
+  experiments/sweep_small.toml`` and of a sweep of eight whole moves
+  (``SWEEP_MOVES``) with 1 and 2 workers, each a fresh process
   (fresh ``--out`` in a temporary folder), and the parallel efficiency
   serial / (2 x parallel).
 
@@ -90,6 +91,17 @@ run should take on two cores: on this machine ``reproduce table2 --workers 1`` t
 62 s of CPU with shooting (its 15 trials settle in 43-64 s simulated), 103 s with
 sliding_mode (two Exp 1 trials run the whole 120 s) and 99 s with shooting_path."""
 SWEEP = ROOT / "experiments" / "sweep_small.toml"
+"""A small sweep (8 cases of about 1 s each): its efficiency shows the fixed cost
+of starting the workers."""
+SWEEP_MOVES = (
+    "exp2",
+    "--controller",
+    "shooting",
+    "--param",
+    "friction.stage_base_mu=0.05,0.1,0.15,0.2,0.3,0.5,0.8,1.0",
+)
+"""A sweep of whole moves (8 cases, Exp 2 with shooting, about 5 s each), as an
+overnight sweep's cases are."""
 WARM_UP = 0.6
 """Simulated seconds of the untimed first run of each physics and loop case."""
 
@@ -601,9 +613,9 @@ def section_memory(s: Settings, rep: Report, tmp: Path) -> None:
 def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
     print(
         "\n== parallel: wall time of fresh processes, serial (--workers 1) and with 2 workers, fresh "
-        "--out; efficiency = serial / (2 x parallel) (Table II: 5 trials per experiment on 2 workers, so "
-        "5/6 at best for trials of equal length); CPU: user + system time of the process and its "
-        "workers, cores busy = CPU / wall; load: the 1-minute load average just before"
+        "--out; efficiency = serial / (2 x parallel) (Table II: the 15 trials share one pool of "
+        "workers); CPU: user + system time of the process and its workers, cores busy = CPU / wall; "
+        "load: the 1-minute load average just before"
     )
     jobs: list[tuple[str, list[str], Sequence[int]]] = []
     for c in s.table2:
@@ -617,6 +629,15 @@ def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
             (
                 "sweep experiments/sweep_small.toml",
                 ["sweep", str(SWEEP), "--workers", str(w), "--out", str(out)],
+                (0, 1),
+            )
+        )
+    for w in (1, 2):
+        out = tmp / f"sweep_mu_w{w}"
+        jobs.append(
+            (
+                f"sweep {' '.join(SWEEP_MOVES)}",
+                ["sweep", *SWEEP_MOVES, "--workers", str(w), "--out", str(out)],
                 (0, 1),
             )
         )
