@@ -66,6 +66,7 @@ from ..controllers.base import Status
 from ..controllers.registry import entry
 from ..files import OutputError, check_output_dir, check_writable_target, dumps_json
 from ..geometry import Pose, alpha_of_pose
+from ..loop import SAMPLE_FIELDS
 from ..params import ParameterError
 from ..units import PER_M_NM, PER_M_UM
 from .blueprint import SHOWN, default_blueprint, signal_path
@@ -125,25 +126,7 @@ SERIES_STYLE = {
 
 SIGNAL_COLORS = [(44, 160, 44), (255, 127, 14), (31, 119, 180), (148, 103, 189)]
 
-SAMPLE_KEYS = (
-    "t",
-    "x",
-    "y",
-    "theta",
-    "x_meas",
-    "y_meas",
-    "theta_meas",
-    "u1",
-    "u2",
-    "phase",
-    "loop_residual",
-    "x_q",
-    "x_q_meas",
-    "y_p",
-    "y_p_meas",
-    "y_qb",
-    "y_qb_meas",
-)
+SAMPLE_KEYS = tuple(k for k in SAMPLE_FIELDS if k != "valid")
 """The sample fields a buffered row keeps (then the target and the controller's signals)."""
 _COL = {k: j for j, k in enumerate(SAMPLE_KEYS)}
 _TARGET = len(SAMPLE_KEYS)
