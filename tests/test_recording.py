@@ -160,6 +160,9 @@ def test_scene_has_one_row_per_scene_tick_at_the_logged_state(short_run):
         d = temporal[f"/scene/{name}"]
         assert d["tick"] == scene_ticks, name
         np.testing.assert_allclose(d["sim_time"], s["t"][scene_ticks], atol=1e-9, err_msg=name)
+        # the same tick at the same nanosecond as the scalars (both rounded, not one truncated)
+        scalar_time = dict(zip(temporal["/state/x_um"]["tick"], temporal["/state/x_um"]["sim_time"]))
+        assert d["sim_time"] == [scalar_time[k] for k in scene_ticks], name
         assert not any(
             k.endswith((":labels", ":colors", ":radii", ":half_sizes", ":fill_mode")) for k in d
         ), name

@@ -552,10 +552,7 @@ class RerunRecorder:
         # Copies: rerun-sdk 0.41 takes numpy buffers without copying and encodes them
         # later, on its own thread; the buffer rows are overwritten from the next tick on.
         rows, ticks = self._rows[:n].copy(), self._ticks[:n].copy()
-        idx = [
-            rr.TimeColumn("tick", sequence=ticks),
-            rr.TimeColumn("sim_time", duration=rows[:, _COL["t"]].copy()),
-        ]
+        idx = time_columns(ticks, rows[:, _COL["t"]])  # sim_time rounded to ns, as the scene's
         for path, vals in self._scalar_columns(rows).items():
             self.stream.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
         self._n = 0
