@@ -10,6 +10,7 @@ units in ``UNITS`` so that recordings and plots can show them in um and deg.
 from __future__ import annotations
 
 import dataclasses
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
@@ -56,8 +57,13 @@ class Status:
         """The fields other than ``phase`` as {name: value} (SI)."""
         return {name: float(getattr(self, name)) for name in _signal_names(type(self))}
 
+    def signal_values(self) -> tuple[Any, ...]:
+        """The values of ``signals``, in its order, as the fields hold them."""
+        return _signal_getter(type(self))(self)
+
 
 _SIGNAL_NAMES: dict[type, tuple[str, ...]] = {}
+_SIGNAL_GETTERS: dict[type, Callable[[Status], tuple[Any, ...]]] = {}
 
 
 def _signal_names(status_type: type) -> tuple[str, ...]:
@@ -67,6 +73,19 @@ def _signal_names(status_type: type) -> tuple[str, ...]:
         names = tuple(f.name for f in dataclasses.fields(status_type) if f.name != "phase")
         _SIGNAL_NAMES[status_type] = names
     return names
+
+
+def _signal_getter(status_type: type) -> Callable[[Status], tuple[Any, ...]]:
+    """A function from a status to its signals' values (made once per type)."""
+    get = _SIGNAL_GETTERS.get(status_type)
+    if get is None:
+        names = _signal_names(status_type)
+        if len(names) > 1:
+            get = operator.attrgetter(*names)
+        else:  # attrgetter of one name returns the value itself, of none it cannot be built
+            get = lambda s, names=names: tuple(getattr(s, n) for n in names)
+        _SIGNAL_GETTERS[status_type] = get
+    return get
 
 
 class Config(Protocol):

@@ -293,7 +293,11 @@ class ShootingController:
     def reset(self, target: Pose) -> None:
         self.target = target
         self._queue: deque[np.ndarray] = deque()  # tip velocities still to send [m/s]
-        self._readings: list[np.ndarray] = []
+        cfg = self.config
+        self._readings = np.empty((max(cfg.average_ticks, cfg.fine_ticks), 3))
+        """The poses observed since the last plan, the first ``_n_readings`` rows."""
+        self._n_readings = 0
+        self._target = target.as_array()
         self.bracket_gain = 1.0
         self._last: tuple[np.ndarray, np.ndarray] | None = None
         self._scale = np.array([1.0, 1.0, self.geometry.d_y])
@@ -306,22 +310,20 @@ class ShootingController:
         if self.target is None:
             raise RuntimeError("controller.reset(target) must be called before update")
         pose = estimate.pose
-        e = self.target.as_array() - pose.as_array()
+        e = self._target - pose.as_array()
         phase = MOVE if self._queue else MEASURE
         self._status = ShootingStatus(phase, e[0], e[1], e[2], self.bracket_gain)
         if self._queue:
             return self._queue.popleft()
-        self._readings.append(pose.as_array())
-        if len(self._readings) < self.config.average_ticks:
+        n = self._n_readings = self._n_readings + 1
+        self._readings[n - 1] = (pose.x, pose.y, pose.theta)
+        if n < self.config.average_ticks:
             return np.zeros(2)
-        mean = Pose(*np.mean(self._readings, axis=0))
-        err = self.target.as_array() - mean.as_array()
-        if (
-            len(self._readings) < self.config.fine_ticks
-            and np.linalg.norm(err * self._scale) < self.config.fine_below
-        ):
+        mean = Pose(*(np.add.reduce(self._readings[:n], axis=0) / n))
+        err = self._target - mean.as_array()
+        if n < self.config.fine_ticks and np.linalg.norm(err * self._scale) < self.config.fine_below:
             return np.zeros(2)  # close: average longer before deciding
-        self._readings = []
+        self._n_readings = 0
         tol = self.config.tolerance
         if abs(err[0]) < tol[0] and abs(err[1]) < tol[0] and abs(err[2]) < tol[1]:
             return np.zeros(2)

@@ -134,6 +134,8 @@ class SlidingModeController:
     def reset(self, target: Pose) -> None:
         self.target = target
         self.slope = sliding_slope(self.model, target, self.geometry, self.config.line)
+        self._w2 = np.array([self.slope, -1.0, 0.0])
+        """s2 = w2 . (pose - target) (Eq. 24)."""
         self._step = 1
 
     def surfaces(self, pose: Pose) -> tuple[float, float, float]:
@@ -172,26 +174,34 @@ class SlidingModeController:
     def command(self, pose: Pose, step: int, s1: float, s2: float, s3: float) -> np.ndarray:
         """The reaching law of ``step`` at ``pose`` (module doc) [m/s]."""
         f = rate_matrix(self.model, pose, self.geometry)  # rows xdot, ydot, thetadot per unit u
-        g = f[2]
+        g0, g1 = f[2].tolist()
         k_rot = Gains.value(self.gains.rot, s1) * MM
         if step == 1:
-            u = math.copysign(1.0, g.sum()) * k_rot * np.sign(s1) * np.ones(2)
+            u = np.full(2, math.copysign(1.0, g0 + g1) * k_rot * _sign(s1))
         else:
-            n = np.array([1.0, -g[0] / g[1]])
-            c = np.array([0.0, math.copysign(1.0, g[1]) * k_rot * np.sign(s1)])
-            w2 = np.array([self.slope, -1.0, 0.0])
+            n = np.array([1.0, -g0 / g1])
+            c = np.array([0.0, math.copysign(1.0, g1) * k_rot * _sign(s1)])
+            w2 = self._w2
             k_sld = Gains.value(self.gains.sld, s2 / MM) * MM
             if step == 2:
-                u1 = (-k_sld * np.sign(s2) - w2 @ f @ c) / (w2 @ f @ n)
+                u1 = (-k_sld * _sign(s2) - w2 @ f @ c) / (w2 @ f @ n)
             else:
                 hold_line = -math.copysign(1.0, w2 @ f[:, 1])
-                c[1] += hold_line * k_sld * np.sign(s2)
+                c[1] += hold_line * k_sld * _sign(s2)
                 k_trl = Gains.value(self.gains.trl, s3 / MM) * MM
-                e1 = np.array([1.0, 0.0, 0.0])
-                u1 = (k_trl * np.sign(s3) - e1 @ f @ c) / (e1 @ f @ n)
+                u1 = (k_trl * _sign(s3) - _E1 @ f @ c) / (_E1 @ f @ n)
             u = u1 * n + c
-        peak = float(np.max(np.abs(u)))
+        peak = max(map(abs, u.tolist()))
         return u * (self.max_speed / peak) if peak > self.max_speed else u
+
+
+def _sign(x: float) -> float:
+    """sgn(x) as ``np.sign`` gives it for a float (0 at 0, NaN at NaN)."""
+    return 1.0 if x > 0 else -1.0 if x < 0 else 0.0 if x == 0 else x
+
+
+_E1 = np.array([1.0, 0.0, 0.0])
+"""Picks e_x out of the pose rate (step 3, Eq. 27)."""
 
 
 def _build(config: SlidingModeConfig, context: Context) -> SlidingModeController:

@@ -193,6 +193,11 @@ def limit_violation(
 ) -> str | None:
     """Which hardware limit the tip positions and carriage positions [m]
     violate (PZT strokes, guide ends), or None. ``margin`` [m] shrinks each range."""
+    (p_lo, p_hi), (g_lo, g_hi) = g.pzt_range, g.guide_travel
+    p_lo, p_hi, g_lo, g_hi = p_lo + margin, p_hi - margin, g_lo + margin, g_hi - margin
+    pzt_ok = p_lo <= tips.x_q <= p_hi and p_lo <= tips.y_p <= p_hi
+    if pzt_ok and g_lo <= x_pb <= g_hi and g_lo <= y_qb <= g_hi:
+        return None  # the common case, checked without building the names (once per tick)
     for name, v, (lo, hi), what in _hardware(tips, x_pb, y_qb, g):
         if not lo + margin <= v <= hi - margin:
             return (

@@ -494,7 +494,7 @@ def _drive(
                 meas.y_qb,
                 truth.loop_residual,
             )
-            row[len(SAMPLE_FIELDS) :] = tuple(status.signals().values())
+            row[len(SAMPLE_FIELDS) :] = status.signal_values()
             n_rows += 1
             if recorder is not None:
                 recorder.tick(dict(zip(names, row.tolist())), status)

@@ -9,6 +9,7 @@ with the reason beside it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 from dataclasses import dataclass, field
@@ -115,7 +116,7 @@ class StageGeometry:
         112 x 112 x 4.2 mm weighs the same."""
         return 6.0 * self.inertia_c / self.stage_side**2
 
-    @property
+    @functools.cached_property
     def guide_travel(self) -> tuple[float, float]:
         """Carriage travel along each guide, as distance from O [m] (derived).
 
@@ -128,7 +129,7 @@ class StageGeometry:
         a = math.pi / 4 - self.hand_rotation_limit
         return (pq * math.sin(a), pq * math.cos(a))
 
-    @property
+    @functools.cached_property
     def pzt_range(self) -> tuple[float, float]:
         """Tip travel of each PZT about its home (mid-stroke) position [m]."""
         return (-self.pzt_stroke / 2, self.pzt_stroke / 2)

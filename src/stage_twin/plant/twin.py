@@ -147,6 +147,11 @@ class Twin:
         self._ids()
         self._apply_params()
         self.data = mujoco.MjData(self.model)
+        # Views into ``data`` (its buffers live as long as it does), looked up
+        # once instead of every tick.
+        self._warning_count = self.data.warning.number
+        self._site_xpos = self.data.site_xpos
+        self._ctrl = self.data.ctrl
         self._checked = (math.nan, math.nan)
         """(data.time, loop residual) of the last ``_check``."""
         ss = self.params.stick_slip
@@ -166,12 +171,10 @@ class Twin:
         try:
             self._q = {j: m.jnt_qposadr[name(m, obj.mjOBJ_JOINT, j)] for j in JOINTS}
             self._v = {j: m.jnt_dofadr[name(m, obj.mjOBJ_JOINT, j)] for j in JOINTS}
-            self._truth_q = np.array(
-                [
-                    self._q[j]
-                    for j in ("stage_x", "stage_y", "stage_yaw", "pzt1_x", "pzt2_y", "guide_p", "guide_q")
-                ]
-            )
+            self._truth_q = [
+                int(self._q[j])
+                for j in ("stage_x", "stage_y", "stage_yaw", "pzt1_x", "pzt2_y", "guide_p", "guide_q")
+            ]
             """qpos addresses of what ``truth`` reads, in its order."""
             self._sites = [
                 (name(m, obj.mjOBJ_SITE, a), name(m, obj.mjOBJ_SITE, b))
@@ -364,17 +367,17 @@ class Twin:
         if not ok:
             raise SimulationError(f"tip velocity command {u!r} is not two finite numbers")
         if self.drive is None:
-            self.data.ctrl[:] = u
+            self._ctrl[:] = u
         else:
             u = np.asarray(u, float)
-            self.data.ctrl[:] = self.drive.command(u, self.data.act.copy(), self.tip_positions())
+            self._ctrl[:] = self.drive.command(u, self.data.act.copy(), self.tip_positions())
         _MUJOCO_WARNINGS.clear()
         mujoco.mj_step(self.model, self.data, nstep=self.params.substeps)
         self._check()
 
     def _check(self) -> None:
-        counts = self.data.warning.number
-        if counts.any():
+        counts = self._warning_count
+        if np.count_nonzero(counts):
             i = int(np.flatnonzero(counts)[0])
             text = f": {_MUJOCO_WARNINGS[-1]}" if _MUJOCO_WARNINGS else ""
             raise SimulationError(
@@ -395,7 +398,7 @@ class Twin:
 
     def loop_residual(self) -> float:
         """Largest gap of the loop closures [m] (hinge point to carriage)."""
-        x = self.data.site_xpos
+        x = self._site_xpos
         (a, b), (c, e) = self._sites
         gap_q, gap_p = x[a] - x[b], x[c] - x[e]
         # sqrt(d . d): what np.linalg.norm computes, without its checks
@@ -440,7 +443,8 @@ class Twin:
         checked_at, residual = self._checked
         if checked_at != d.time:  # the state changed since the last step's check
             residual = self.loop_residual()
-        x, y, theta, x_q, y_p, g_p, g_q = d.qpos[self._truth_q].tolist()
+        qpos = d.qpos.tolist()
+        x, y, theta, x_q, y_p, g_p, g_q = (qpos[i] for i in self._truth_q)
         set_q, set_p = d.act.tolist()
         return TruthSample(
             pose=Pose(x, y, theta),

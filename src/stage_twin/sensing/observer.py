@@ -121,12 +121,12 @@ class Observer:
         if self.limits is None or self.last is None:
             return ""
         lim = self.limits
-        checks = (
-            ("x_Q", m.tips.x_q - self.last[0], lim.tip + lim.encoder_noise),
-            ("y_P", m.tips.y_p - self.last[1], lim.tip + lim.encoder_noise),
-            ("y_Q^B", m.y_qb - self.last[2], lim.fiber_limit(self.last[2])),
-        )
-        for name, d, limit in checks:
+        last_x_q, last_y_p, last_y_qb = self.last
+        d_x_q, d_y_p, d_y_qb = m.tips.x_q - last_x_q, m.tips.y_p - last_y_p, m.y_qb - last_y_qb
+        tip, fiber = lim.tip + lim.encoder_noise, lim.fiber_limit(last_y_qb)
+        if abs(d_x_q) <= tip and abs(d_y_p) <= tip and abs(d_y_qb) <= fiber:
+            return ""
+        for name, d, limit in (("x_Q", d_x_q, tip), ("y_P", d_y_p, tip), ("y_Q^B", d_y_qb, fiber)):
             if not abs(d) <= limit:
                 return f"jump of {abs(d) * 1e6:.1f} um in one tick ({name}; limit {limit * 1e6:.1f} um)"
         return ""

@@ -99,18 +99,22 @@ class Sensors:
         # (the same numbers as drawing them one after another).
         z = self.rng.standard_normal(2 + p.fiber_oversampling)
         res = p.encoder_resolution
-        x_q = self._quantise(tips.x_q + p.encoder_noise * float(z[0]), res)
-        y_p = self._quantise(tips.y_p + p.encoder_noise * float(z[1]), res)
-        v = self.voltage_of_distance(y_qb) + p.fiber_noise * z[2:]
+        z_x, z_y = z[:2].tolist()
+        x_q = self._quantise(tips.x_q + p.encoder_noise * z_x, res)
+        y_p = self._quantise(tips.y_p + p.encoder_noise * z_y, res)
+        v = z[2:]  # the oversamples' voltages, computed in place
+        v *= p.fiber_noise
+        v += self.voltage_of_distance(y_qb)
         lo, hi = float(v.min()), float(v.max())
         if not (lo >= -p.adc_range and hi < p.adc_range):
             raise SensorRangeError(
                 f"fiber-optic voltage {hi if hi >= p.adc_range else lo:.3f} V at y_Q^B = "
                 f"{y_qb * 1e3:.3f} mm is outside the ADC range +-{p.adc_range} V"
             )
-        counts = np.rint(v / self.lsb)
-        counts *= self.lsb
-        volts = float(np.add.reduce(counts)) / counts.size  # the mean of the quantised samples
+        v /= self.lsb  # to ADC counts, rounded, and back to volts
+        np.rint(v, out=v)
+        v *= self.lsb
+        volts = float(np.add.reduce(v)) / v.size  # the mean of the quantised samples
         if not self._lut_v[0] <= volts <= self._lut_v[-1]:
             raise SensorRangeError(
                 f"fiber-optic voltage {volts:.3f} V is outside the lookup table "
