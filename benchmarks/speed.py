@@ -31,7 +31,8 @@ control tick):
   experiments/sweep_small.toml`` and of a sweep of eight whole moves
   (``SWEEP_MOVES``) with 1 and 2 workers, each a fresh process
   (fresh ``--out`` in a temporary folder), and the parallel efficiency
-  serial / (2 x parallel).
+  serial / (2 x parallel); first the machine's own ceiling for it: the speed
+  of each of two bare ``mj_step`` processes stepping at once over one alone.
 
 A benchmark prints numbers; it asserts nothing about speed. The machine may be
 shared: compare the ratios measured side by side in one run, and read the
@@ -610,6 +611,59 @@ def section_memory(s: Settings, rep: Report, tmp: Path) -> None:
 
 
 # -- parallel -------------------------------------------------------------------
+CEILING_STEPS = 200_000
+"""Physics steps of each bare process of the two-process ceiling (about 1.5 s)."""
+CEILING_CHILD = """
+import sys, time
+import stage_twin  # noqa: F401
+import mujoco
+from stage_twin.plant.twin import Twin
+start_at, nstep, u = float(sys.argv[1]), int(sys.argv[2]), tuple(map(float, sys.argv[3:5]))
+twin = Twin()
+m, d = twin.model, twin.data
+d.ctrl[:] = u
+mujoco.mj_step(m, d, nstep=1000)
+while time.time() < start_at:
+    time.sleep(0.005)
+t0 = time.perf_counter()
+mujoco.mj_step(m, d, nstep=nstep)
+print(nstep / (time.perf_counter() - t0))
+"""
+"""One bare ``mj_step`` process of the ceiling: it waits for a common start time, so
+that the two of a pair step at the same time, not while the other imports."""
+
+
+def bare_processes(n: int) -> list[float]:
+    """Physics steps/s of each of ``n`` bare ``mj_step`` processes stepping at once."""
+    start_at = time.time() + 3.0
+    args = [str(start_at), str(CEILING_STEPS), *map(str, U)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", CEILING_CHILD, *args], stdout=subprocess.PIPE, text=True)
+        for _ in range(n)
+    ]
+    return [float(p.communicate()[0]) for p in procs]
+
+
+def section_ceiling(rep: Report) -> float:
+    """What two workers can give on this machine at best: the speed of each of
+    two bare ``mj_step`` processes stepping at once over that of one alone
+    (alone, pair, alone; medians). 1 on two free cores; less where the cores
+    share a physical core, caches or a busy host."""
+    alone, pair = bare_processes(1), bare_processes(2)
+    alone += bare_processes(1)
+    ceiling = statistics.median(pair) / statistics.median(alone)
+    rep.add(
+        Figure(
+            "parallel",
+            "two bare mj_step processes at once, each",
+            ceiling,
+            "x one alone",
+            note=f"alone {fmt(statistics.median(alone))}/s, pair {' and '.join(fmt(r) for r in pair)}/s",
+        )
+    )
+    return ceiling
+
+
 def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
     print(
         "\n== parallel: wall time of fresh processes, serial (--workers 1) and with 2 workers, fresh "
@@ -641,6 +695,7 @@ def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
                 (0, 1),
             )
         )
+    ceiling = section_ceiling(rep)
     walls: dict[tuple[str, int], float] = {}
     for name, args, ok in jobs:
         w = int(args[args.index("--workers") + 1])
@@ -651,12 +706,14 @@ def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
         rep.add(Figure("parallel", f"{name} --workers {w}", walls[(name, w)], "s wall", note=note))
         if w == 2:
             serial, par = walls[(name, 1)], walls[(name, 2)]
+            efficiency = serial / (2 * par)
             rep.add(
                 Figure(
                     "parallel",
                     f"  parallel efficiency, {name}",
-                    serial / (2 * par),
+                    efficiency,
                     "serial / (2 x 2 workers)",
+                    note=f"{efficiency / ceiling:.2f} of the two-process ceiling",
                 )
             )
 
