@@ -53,7 +53,6 @@ iterations; optimise_above 1 mm (the corrections that failed above were
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -391,8 +390,7 @@ class PathShootingController(ShootingController):
             self._last = None
             self.cut_short += 1
         u = super().update(estimate, t)
-        base = dataclasses.asdict(super().status)
-        self._status = PathShootingStatus(**base, clearance=clearance)
+        self._status = PathShootingStatus(**vars(super().status), clearance=clearance)
         return u
 
     def _feasible_plan(self, start: Pose, goal: Pose, error: float) -> np.ndarray | None:
