@@ -82,19 +82,52 @@ def route_mujoco_warnings() -> None:
 route_mujoco_warnings()
 
 
+def stop_mujoco_profiler() -> None:
+    """Switch off MuJoCo's profiler (``mjData.timer``) unless some ``mjcb_*``
+    callback is set. The Python bindings install a timer callback
+    (``mjcb_time``) that reads the clock twice for each of the 14 stage timers
+    of every step: about 10 % of ``mj_step`` on this model (models/README.md,
+    "Timestep and solver"). Nothing in stage_twin reads ``mjData.timer``;
+    physics does not depend on it. ``mujoco.mj_resetCallbacks`` clears every
+    ``mjcb_*`` callback (not the warning handler), hence only when none is
+    set. ``mujoco.set_mjcb_time(None)`` brings the bindings' timer back."""
+    getters = (
+        mujoco.get_mjcb_time,
+        mujoco.get_mjcb_control,
+        mujoco.get_mjcb_passive,
+        mujoco.get_mjcb_contactfilter,
+        mujoco.get_mjcb_sensor,
+        mujoco.get_mjcb_act_dyn,
+        mujoco.get_mjcb_act_gain,
+        mujoco.get_mjcb_act_bias,
+    )
+    if all(get() is None for get in getters):
+        mujoco.mj_resetCallbacks()
+
+
 TILT_JOINTS = ("stage_roll", "stage_pitch")
 """Hinges about the stage frame's x and y axes through O on the base plane,
 added at load for the pads models only (``_load_model``)."""
 
+CABLE_TENDONS = ("cable", "cable_bracket")
+"""The spatial tendons of the fiber-optic cable (``CableParams``), loaded
+only when the cable is on (``_load_model``)."""
+
 
 def _load_model(
-    path: Path, tilt: bool = False, edit: Callable[[mujoco.MjSpec], None] | None = None
+    path: Path,
+    tilt: bool = False,
+    edit: Callable[[mujoco.MjSpec], None] | None = None,
+    cable: bool = True,
 ) -> mujoco.MjModel:
     """Compile the MJCF file; with ``tilt``, give the stage its roll and pitch
     freedom (TILT_JOINTS, after stage_yaw: qpos 4 and 5) so that the weight
     splits over the stage-base pads by moment balance (plant.disturbances);
     ``edit`` changes the spec before it is compiled (e.g. more samples on the
-    slide, ``study.tour``)."""
+    slide, ``study.tour``). Without ``cable``, the CABLE_TENDONS are left out:
+    off, they pull with zero force, yet MuJoCo computes their lengths and
+    moment arms at every step (3-4 % of ``mj_step``; the trajectory is the
+    same bit for bit without them)."""
     path = Path(path)
     if not path.is_file():
         raise ModelError(f"model file {path} does not exist")
@@ -103,9 +136,13 @@ def _load_model(
     except ET.ParseError as exc:
         raise ModelError(f"model file {path} is not valid XML: {exc}") from None
     try:
-        if not tilt and edit is None:
+        if not tilt and edit is None and cable:
             return mujoco.MjModel.from_xml_path(str(path))
         spec = mujoco.MjSpec.from_file(str(path))
+        if not cable:
+            for tendon in list(spec.tendons):
+                if tendon.name in CABLE_TENDONS:
+                    spec.delete(tendon)
         if tilt:
             stage = spec.body("stage")
             if stage is None:
@@ -128,6 +165,12 @@ def _load_model(
         raise ModelError(f"model file {path} is not a valid MJCF model: {first}") from None
 
 
+def has_damping(m: mujoco.MjModel) -> bool:
+    """Whether any viscous damping of ``m`` (every ``*damping*`` field: dofs,
+    tendons, actuators, flexes, and their polynomials) is non-zero."""
+    return any(np.any(getattr(m, f)) for f in dir(m) if "damping" in f and not f.startswith("_"))
+
+
 class Twin:
     """MuJoCo twin of the stage with parameters applied from ``TwinParams``."""
 
@@ -143,7 +186,9 @@ class Twin:
         ``edit`` changes the model's spec before it compiles (``_load_model``)."""
         self.params = (params or TwinParams()).validate()
         tilt = self.params.friction.model in PAD_COUNT
-        self.model = _load_model(Path(model_path) if model_path else DEFAULT_MODEL_PATH, tilt, edit)
+        path = Path(model_path) if model_path else DEFAULT_MODEL_PATH
+        self.model = _load_model(path, tilt, edit, cable=self.params.cable.enabled)
+        stop_mujoco_profiler()
         self._ids()
         self._apply_params()
         self.data = mujoco.MjData(self.model)
@@ -182,7 +227,10 @@ class Twin:
             self._cable_sites = [
                 name(m, obj.mjOBJ_SITE, n) for n in ("cable_anchor", "cable_attach", "cable_bracket")
             ]
-            self._tendons = [name(m, obj.mjOBJ_TENDON, n) for n in ("cable", "cable_bracket")]
+            self._tendons = (
+                [name(m, obj.mjOBJ_TENDON, n) for n in CABLE_TENDONS] if self.params.cable.enabled else []
+            )
+            """The cable's tendons; none when the cable is off (``_load_model``)."""
             self._act = [name(m, obj.mjOBJ_ACTUATOR, a) for a in ("pzt1", "pzt2")]
             self._stage_body = name(m, obj.mjOBJ_BODY, "stage")
             self._sliders = [name(m, obj.mjOBJ_BODY, b) for b in ("pzt1", "pzt2")]
@@ -222,8 +270,15 @@ class Twin:
         m.opt.iterations = sv.iterations
         # Exact savings (the same trajectory, bit for bit): the file's sensors
         # are for viewers (stage_twin reads qpos), and the two loops join every
-        # DOF into one island, so island discovery only costs time.
-        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR | mujoco.mjtDisableBit.mjDSBL_ISLAND
+        # DOF into one island, so island discovery only costs time. Midphase:
+        # the base's plane against a BVH of the stage's 5 collision geoms
+        # costs more than testing its 12 geoms' bitmasks one by one, and
+        # MuJoCo sorts the contacts into the same order either way.
+        m.opt.disableflags |= (
+            mujoco.mjtDisableBit.mjDSBL_SENSOR
+            | mujoco.mjtDisableBit.mjDSBL_ISLAND
+            | mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+        )
         for i in range(m.neq):
             m.eq_solref[i] = (2 * p.timestep, 1.0)
         # Stage mass and inertia about its CoM (Sec. IV-D); CoM in MuJoCo frame.
@@ -245,6 +300,12 @@ class Twin:
             self._apply_pads()
         if p.cable.enabled:
             self._apply_cable()
+        # No damping anywhere (the cable's is the only one): skip MuJoCo's
+        # damper pass and its velocity derivative, which would add zeros
+        # (exact; ``has_damping``). Not the spring pass as well: with both
+        # off MuJoCo skips all passive forces, the hinges' gravcomp too.
+        if not has_damping(m):
+            m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_DAMPER
         # Dry friction as stiff as the loops, so that it sticks instead of
         # acting as viscous damping, and cannot stretch a loop closure.
         for j, value in (
