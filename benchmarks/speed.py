@@ -74,6 +74,7 @@ from stage_twin.kinematics import make_model
 from stage_twin.loop import MoveConfig, run_move
 from stage_twin.plant.twin import Twin
 from stage_twin.report.recording_args import DEFAULT_MICROSCOPE_HZ, recorder_from_args
+from stage_twin.study.experiments import load_experiment, trial_config, trial_seeds
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import planner  # benchmarks/planner.py, beside this file
@@ -120,8 +121,11 @@ class Settings:
     physics_seconds: float = 2.0
     """Simulated seconds per physics chunk (and per bare chunk of the loop section)."""
     loop_seconds: float = 8.0
-    """Simulated seconds (``max_time``) of each closed-loop move (long enough that
-    the shooting controller's first planning rounds weigh as in a whole move)."""
+    """Simulated seconds (``max_time``) of each closed-loop move (its first
+    seconds: the shooting controller's first planning rounds weigh more than
+    in a whole move)."""
+    whole_moves: bool = True
+    """Also time one whole Table II move per controller (``whole_move_case``)."""
     memory_seconds: float = 5.0
     """Simulated seconds of each ``stage-twin move`` of the memory section."""
     table2: tuple[str, ...] = TABLE2_DEFAULT
@@ -135,6 +139,7 @@ QUICK = Settings(
     physics_seconds=0.3,
     loop_seconds=1.5,
     memory_seconds=1.5,
+    whole_moves=False,
     table2=(),
     parallel=False,
 )
@@ -402,6 +407,18 @@ def move_case(
     return round(result.sim_time / dt), wall
 
 
+def whole_move_case(controller: str, _seconds: float) -> tuple[float, float]:
+    """(physics steps, wall s) of trial 0 of Table II's Exp 2 with ``controller``, as
+    ``reproduce table2`` runs it (its start jitter and seed; up to the trial's
+    120 s, without the microscope's I row): the share of the plans and of the
+    settle window in a whole move, not in its first seconds."""
+    spec = load_experiment("exp2")
+    config = trial_config(spec, controller=controller)
+    t0 = time.perf_counter()
+    result = run_move(config, seed=trial_seeds(0, 1)[0])
+    return round(result.sim_time / config.twin.timestep), time.perf_counter() - t0
+
+
 def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
     twin = Twin()
     dt = twin.model.opt.timestep
@@ -411,13 +428,17 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
         f"{s.loop_seconds:g} s simulated (or until it stops), {s.loop_repeats} repeat(s), median; recording: "
         f"RerunRecorder to a .rrd as --save makes it, microscope images at {DEFAULT_MICROSCOPE_HZ:g} Hz "
         f"(the default) or none (--microscope-hz 0); ratio: to bare mj_step in {s.physics_seconds:g} s "
-        "chunks just before and after each case (median)"
+        "chunks just before and after each case (median); Table II Exp 2 trial 0: one whole move as "
+        "reproduce table2 runs it, timed once"
     )
     cases: dict[str, Callable[[float], tuple[float, float]]] = {
         "Twin.step, constant u (plant only)": partial(twin_step_case, twin)
     }
     for c in names:
         cases[f"run_move {c}, logging off"] = partial(move_case, c, rrd=None)
+    if s.whole_moves:
+        for c in names:
+            cases[f"Table II Exp 2 trial 0, {c}, logging off"] = partial(whole_move_case, c)
     for c in names:
         rrd = tmp / f"loop_{c}.rrd"
         cases[f"run_move {c}, recording .rrd"] = partial(
@@ -428,15 +449,18 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
     cases[f"run_move {first}, recording .rrd, no images"] = partial(
         move_case, first, rrd=rrd, microscope_hz=0.0
     )
-    for fn in cases.values():  # warm-up (first calls, lazy imports, the recorder's set-up), not timed
-        fn(WARM_UP)
+    for k, fn in cases.items():  # warm-up (first calls, lazy imports, the recorder's set-up), not timed
+        if not k.startswith("Table II"):
+            fn(WARM_UP)
     rates: dict[str, list[float]] = {k: [] for k in cases}
     sims: dict[str, list[float]] = {k: [] for k in cases}
     around: dict[str, list[float]] = {k: [] for k in cases}
     shares: dict[str, list[float]] = {k: [] for k in cases}  # time in mj_step / wall, per run
     last = bare_rate(twin, s.physics_seconds)
-    for _ in range(s.loop_repeats):
+    for repeat in range(s.loop_repeats):
         for k, fn in cases.items():
+            if repeat and k.startswith("Table II"):
+                continue  # a whole move is long enough to time once
             before = last
             with PhysicsClock() as clock:
                 steps, wall = fn(s.loop_seconds)
@@ -448,7 +472,12 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
     for k in cases:
         rate, bare = statistics.median(rates[k]), statistics.median(around[k])
         sim = statistics.median(sims[k])
-        name = k if abs(sim - s.loop_seconds) < 0.05 or k.startswith("Twin") else f"{k} (ran {sim:.2f} s)"
+        if k.startswith("Table II"):
+            name = f"{k} (ran {sim:.1f} s)"
+        elif k.startswith("Twin") or abs(sim - s.loop_seconds) < 0.05:
+            name = k
+        else:
+            name = f"{k} (ran {sim:.2f} s)"
         rep.add(
             Figure(
                 "loop",
