@@ -110,3 +110,37 @@ def test_observer_through_default_chain_error_bound():
         pq = math.hypot(x_pb, y_qb)
         assert abs(est.theta - pose.theta) <= dy / x_pb
         assert math.hypot(est.x - pose.x, est.y - pose.y) <= pq / x_pb * dy
+
+
+def test_readings_are_one_noise_draw_per_tick_across_noise_blocks():
+    """Each tick's noise is the next 2 + oversampling standard normals of the
+    sensors' stream, whatever block they were drawn in: every reading over
+    two and a half blocks equals the chain computed from per-tick draws
+    (encoders: true + noise, quantised; fiber: mean of the quantised
+    oversamples, through the lookup table)."""
+    from stage_twin.sensing.sensors import NOISE_BLOCK
+
+    p = SensorParams()
+    s = Sensors(p, seed=11)
+    rng = np.random.default_rng(11)
+    tips, y_qb = Tips(1.234567e-3, -2.345678e-3), 47.5e-3
+    for _ in range(NOISE_BLOCK * 5 // 2):
+        m = s.read(tips, y_qb)
+        z = rng.standard_normal(2 + p.fiber_oversampling)
+        res = p.encoder_resolution
+        assert m.tips.x_q == round((tips.x_q + p.encoder_noise * z[0]) / res) * res
+        assert m.tips.y_p == round((tips.y_p + p.encoder_noise * z[1]) / res) * res
+        volts = np.rint((s.voltage_of_distance(y_qb) + p.fiber_noise * z[2:]) / s.lsb) * s.lsb
+        assert m.fiber_voltage == float(np.add.reduce(volts)) / volts.size
+        assert m.y_qb == float(np.interp(m.fiber_voltage, s._lut_v, s._lut_y))
+
+
+def test_a_saturated_oversample_is_refused_whatever_the_mean():
+    """The ADC range holds for every oversample, not just their mean: a reading
+    whose mean is inside +-adc_range but whose noisiest sample is not is refused."""
+    p = SensorParams(fiber_noise=0.2)
+    s = Sensors(p, seed=3)
+    y_edge = s.distance_of_voltage(p.adc_range - 0.3)  # mean 0.3 V inside, noise 0.2 V per sample
+    with pytest.raises(SensorRangeError, match="ADC range"):
+        for _ in range(50):
+            s.read(Tips(0.0, 0.0), y_edge)

@@ -27,6 +27,10 @@ from ..params import GEOMETRY, SensorParams, StageGeometry
 __all__ = ["Measurement", "SensorRangeError", "Sensors"]
 
 
+NOISE_BLOCK = 256
+"""Ticks of sensor noise drawn at once (``Sensors._next_noise``)."""
+
+
 class SensorRangeError(RuntimeError):
     """A reading left the sensor's range (ADC saturated)."""
 
@@ -58,6 +62,11 @@ class Sensors:
         self.params = params or SensorParams()
         self.params.validate(geometry)
         self.rng = np.random.default_rng(seed)
+        self._noise = np.empty((0, 0))
+        """Standard normal draws of the next ticks, a row per tick (``_next_noise``)."""
+        self._fiber_extremes: list[tuple[float, float]] = []
+        """(min, max) of each row's fiber oversamples."""
+        self._next = 0
         p = self.params
         self.lsb = 2 * p.adc_range / 2**p.adc_bits
         # Lookup table over the voltages the guide travel can produce (Sec. V:
@@ -92,20 +101,34 @@ class Sensors:
     def _quantise(self, x: float, step: float) -> float:
         return round(x / step) * step if step > 0 else x
 
+    def _next_noise(self) -> tuple[np.ndarray, tuple[float, float]]:
+        """This tick's draws: the two encoders' noise, then the fiber's
+        oversamples, and the oversamples' (min, max). Drawn ``NOISE_BLOCK``
+        ticks at a time: the same numbers as one draw per tick."""
+        if self._next == len(self._noise):
+            self._noise = self.rng.standard_normal((NOISE_BLOCK, 2 + self.params.fiber_oversampling))
+            fiber = self._noise[:, 2:]
+            self._fiber_extremes = list(zip(fiber.min(axis=1).tolist(), fiber.max(axis=1).tolist()))
+            self._next = 0
+        i = self._next
+        self._next += 1
+        return self._noise[i], self._fiber_extremes[i]
+
     def read(self, tips: Tips, y_qb: float) -> Measurement:
         """Sample the sensors for true tip positions and true y_Q^B [m]."""
         p = self.params
-        # One draw per tick: the two encoders' noise, then the fiber's oversamples
-        # (the same numbers as drawing them one after another).
-        z = self.rng.standard_normal(2 + p.fiber_oversampling)
+        z, (z_lo, z_hi) = self._next_noise()
         res = p.encoder_resolution
         z_x, z_y = z[:2].tolist()
         x_q = self._quantise(tips.x_q + p.encoder_noise * z_x, res)
         y_p = self._quantise(tips.y_p + p.encoder_noise * z_y, res)
+        v0 = self.voltage_of_distance(y_qb)
         v = z[2:]  # the oversamples' voltages, computed in place
         v *= p.fiber_noise
-        v += self.voltage_of_distance(y_qb)
-        lo, hi = float(v.min()), float(v.max())
+        v += v0
+        # v rises with z (fiber_noise >= 0, and rounding keeps the order): its
+        # extremes are those of z, the same numbers as v.min() and v.max().
+        lo, hi = z_lo * p.fiber_noise + v0, z_hi * p.fiber_noise + v0
         if not (lo >= -p.adc_range and hi < p.adc_range):
             raise SensorRangeError(
                 f"fiber-optic voltage {hi if hi >= p.adc_range else lo:.3f} V at y_Q^B = "
