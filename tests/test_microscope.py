@@ -125,6 +125,22 @@ def test_out_of_view_is_nan_not_a_guess(twin):
     assert all(math.isnan(v) for v in image_pose(twin))
 
 
+def test_grey_is_the_channel_mean(twin, scope):
+    """``_grey`` (summed channel by channel) gives exactly sum(R, G, B) / 765 as
+    ``sum(axis=-1, dtype=uint16)`` does: on rendered frames, random RGB and RGBA."""
+    from stage_twin.sensing.microscope import _grey
+
+    rng = np.random.default_rng(0)
+    twin.set_pose(Pose.from_user(60, -40, 5))
+    images = [scope.render(twin.data), scope.reference_image]
+    images += [rng.integers(0, 256, (37, 53, c), dtype=np.uint8) for c in (3, 4)]
+    images.append(np.full((8, 8, 3), 255, np.uint8))
+    for img in images:
+        g = _grey(img)
+        assert g.dtype == np.float64
+        np.testing.assert_array_equal(g, img[..., :3].sum(axis=-1, dtype=np.uint16) * (1.0 / 765.0))
+
+
 def test_fit_rigid_recovers_a_transform():
     rng = np.random.default_rng(0)
     src = rng.normal(size=(5, 2))
