@@ -141,6 +141,85 @@ def test_grey_is_the_channel_mean(twin, scope):
         np.testing.assert_array_equal(g, img[..., :3].sum(axis=-1, dtype=np.uint16) * (1.0 / 765.0))
 
 
+def _find_markers_whole_image(image, marker_radius_px=None, threshold=0.3):
+    """``find_markers`` as first written: the whole image labelled, grey in float."""
+    from scipy.ndimage import binary_dilation
+    from skimage.measure import label, regionprops
+    from skimage.morphology import disk
+
+    img = np.asarray(image)
+    if img.ndim == 3:
+        g = img[..., :3].sum(axis=-1, dtype=np.uint16) * (1.0 / 765.0) if img.dtype == np.uint8 else None
+        g = img[..., :3].mean(axis=-1, dtype=np.float64) if g is None else g
+    else:
+        g = img * (1.0 / 255.0) if img.dtype == np.uint8 else img.astype(np.float64)
+    h, w = g.shape
+    lab = label(g < threshold, connectivity=2)
+    out = []
+    for reg in regionprops(lab):
+        r0, c0, r1, c1 = reg.bbox
+        if r0 == 0 or c0 == 0 or r1 == h or c1 == w:
+            continue
+        if marker_radius_px is not None and not (
+            math.pi * marker_radius_px**2 / 2 <= reg.area <= math.pi * marker_radius_px**2 * 2
+        ):
+            continue
+        ra, ca, rb, cb = max(r0 - 3, 0), max(c0 - 3, 0), min(r1 + 3, h), min(c1 + 3, w)
+        win = g[ra:rb, ca:cb]
+        grown = binary_dilation(lab[ra:rb, ca:cb] == reg.label, structure=disk(2))
+        ring = binary_dilation(grown, structure=disk(1)) & ~grown
+        bg = float(np.median(win[ring])) if ring.any() else float(np.median(g))
+        wts = np.clip(bg - win, 0.0, None) * grown
+        if wts.sum() <= 0:
+            continue
+        rr, cc = np.mgrid[ra:rb, ca:cb]
+        out.append(((wts * cc).sum() / wts.sum(), (wts * rr).sum() / wts.sum()))
+    return np.array(out, float).reshape(-1, 2)
+
+
+def test_find_markers_is_the_whole_image_labelling(twin, scope):
+    """Labelling only the rectangle around the dark pixels, and thresholding the
+    integer channel sums, finds exactly (bit for bit, in the same order) the
+    marks of labelling the whole float image: on frames with all marks, marks
+    cut by the border, none, the realistic image, and random dark blobs."""
+    from stage_twin.params import MicroscopeParams
+
+    rng = np.random.default_rng(2)
+    images = []
+    for pose in [(0, 0, 0), (60, -40, 5), (-700, 650, 20), (900, 0, -30), (3000, 3000, 0)]:
+        twin.set_pose(Pose.from_user(*pose))
+        images.append(scope.render(twin.data))
+    with Microscope(twin.model, params=MicroscopeParams.typical(), seed=1) as real:
+        images.append(real.render(twin.data))
+        twin.set_pose(Pose.from_user(-300, 200, 10))
+        images.append(real.render(twin.data))
+    for _ in range(20):
+        img = rng.integers(0, 256, (40, 50, 3)).astype(np.uint8)
+        img[rng.random((40, 50)) < 0.6] = 255
+        images.append(img)
+    found = 0
+    for img in images:
+        for x in (img, img[..., 0], img / 255.0):
+            for radius in (None, scope.marker_radius_px):
+                expected = _find_markers_whole_image(x, radius)
+                got = find_markers(x, radius)
+                assert got.shape == expected.shape and np.array_equal(got, expected)
+                found += len(got)
+    assert found > 50
+
+
+def test_roi_view_is_mask_outside(twin):
+    """The measured view of a microscope with a roi (its mask made once) is ``mask_outside``."""
+    from stage_twin.sensing.microscope import mask_outside
+
+    with Microscope(twin.model, roi=0.7e-3) as roi:
+        for pose in [(0, 0, 0), (100, -50, 8)]:
+            twin.set_pose(Pose.from_user(*pose))
+            img = roi.render(twin.data)
+            for x in (img, img / 255.0):
+                np.testing.assert_array_equal(roi._view(x), mask_outside(x, roi.camera, 0.7e-3))
+
+
 def test_fit_rigid_recovers_a_transform():
     rng = np.random.default_rng(0)
     src = rng.normal(size=(5, 2))

@@ -49,6 +49,7 @@ under a nanometre of position rounding, far below a 5 um pixel.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 import weakref
@@ -216,27 +217,65 @@ def stage_point_pixel(camera: CameraModel, pose: Pose, point_b=(0.0, 0.0)) -> np
 def mask_outside(image: np.ndarray, camera: CameraModel, radius: float) -> np.ndarray:
     """A copy of ``image`` with every pixel farther than ``radius`` [m] from the
     optical axis set to white (a circular region of interest)."""
-    h, w = image.shape[:2]
+    return _whiten(image, _outside(image.shape[:2], camera, radius))
+
+
+def _outside(shape: tuple[int, ...], camera: CameraModel, radius: float) -> np.ndarray:
+    """Mask of the pixels of an image of ``shape`` farther than ``radius`` [m] from the optical axis."""
+    h, w = shape
     rows, cols = np.mgrid[0:h, 0:w]
     cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    return np.hypot(cols - cx, rows - cy) * camera.m_per_px > radius
+
+
+def _whiten(image: np.ndarray, outside: np.ndarray) -> np.ndarray:
     out = np.array(image, copy=True)
-    out[np.hypot(cols - cx, rows - cy) * camera.m_per_px > radius] = 255 if out.dtype == np.uint8 else 1.0
+    out[outside] = 255 if out.dtype == np.uint8 else 1.0
     return out
 
 
 # -- marker detection and fitting -----------------------------------------------------------
-def _grey(image: np.ndarray) -> np.ndarray:
+def _levels(image: np.ndarray) -> tuple[np.ndarray, float | None]:
+    """The grey level of ``image`` as (values, scale): grey = values * scale,
+    or the values themselves with scale None. For 8-bit RGB the values are
+    R + G + B in uint16, summed from the three channel views (the same sums as
+    ``img[..., :3].sum(axis=-1, dtype=np.uint16)``, several times faster)."""
     img = np.asarray(image)
     if img.ndim == 3:
         if img.dtype == np.uint8:
-            # R + G + B in uint16 from the three channel views: the same sums as
-            # ``img[..., :3].sum(axis=-1, dtype=np.uint16)``, about 7x faster.
+            if img.shape[-1] < 3:
+                return img[..., :3].sum(axis=-1, dtype=np.uint16), 1.0 / 765.0
             s = img[..., 0].astype(np.uint16)
             s += img[..., 1]
             s += img[..., 2]
-            return s * (1.0 / 765.0)
-        return img[..., :3].mean(axis=-1, dtype=np.float64)
-    return img * (1.0 / 255.0) if img.dtype == np.uint8 else img.astype(np.float64)
+            return s, 1.0 / 765.0
+        return img[..., :3].mean(axis=-1, dtype=np.float64), None
+    return (img, 1.0 / 255.0) if img.dtype == np.uint8 else (img.astype(np.float64), None)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    """Grey level 0..1 (float64) of each pixel: the mean of R, G, B."""
+    values, scale = _levels(image)
+    return values if scale is None else values * scale
+
+
+@functools.lru_cache(maxsize=64)
+def _level_threshold(scale: float, threshold: float, top: int) -> int:
+    """The integer k with (i * scale < threshold) == (i < k) for integers i in
+    [0, top]: the count of those below (a prefix, the products rising with i)."""
+    return int(np.count_nonzero(np.arange(top + 1) * scale < threshold))
+
+
+def _dark(image: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """(mask of grey < ``threshold``, values, scale) of ``image`` (``_levels``):
+    with integer levels compared as integers, the same mask as ``_grey(image) <
+    threshold`` without forming the float image."""
+    values, scale = _levels(image)
+    if scale is None:
+        return values < threshold, values, None
+    top = int(np.iinfo(values.dtype).max)
+    k = _level_threshold(scale, float(threshold), top)
+    return (values < k if k <= top else np.ones(values.shape, bool)), values, scale
 
 
 def find_markers(
@@ -248,19 +287,31 @@ def find_markers(
     ``marker_radius_px`` is given, whose area is within a factor 2 of
     pi r^2; the centroid is weighted by darkness below the local background
     over the blob grown by 2 px, so anti-aliased edge pixels count too.
-    """
-    from scipy.ndimage import binary_dilation
-    from skimage.measure import label, regionprops
-    from skimage.morphology import disk
 
-    g = _grey(image)
-    h, w = g.shape
-    mask = g < threshold
-    lab = label(mask, connectivity=2)
-    out = []
+    Only the rectangle around the dark pixels (plus the 3 px margin a blob's
+    window takes) is labelled: outside it there is nothing to label, and
+    labels are numbered in raster order, which a sub-rectangle keeps, so the
+    blobs and their order are those of labelling the whole image.
+    """
+    from skimage.measure import label, regionprops
+
+    mask, values, scale = _dark(image, threshold)
+    grey = (lambda v: v) if scale is None else (lambda v: v * scale)  # of a window of values
+    h, w = mask.shape
     pad = 3
+    dark_rows = np.flatnonzero(mask.any(axis=1))
+    if len(dark_rows) == 0:
+        return np.empty((0, 2))
+    dark_cols = np.flatnonzero(mask.any(axis=0))
+    wr, wc = max(int(dark_rows[0]) - pad, 0), max(int(dark_cols[0]) - pad, 0)
+    lab = label(
+        mask[wr : min(int(dark_rows[-1]) + 1 + pad, h), wc : min(int(dark_cols[-1]) + 1 + pad, w)],
+        connectivity=2,
+    )
+    out = []
     for reg in regionprops(lab):
         r0, c0, r1, c1 = reg.bbox
+        r0, c0, r1, c1 = r0 + wr, c0 + wc, r1 + wr, c1 + wc  # in the image
         if r0 == 0 or c0 == 0 or r1 == h or c1 == w:
             continue
         if marker_radius_px is not None:
@@ -269,11 +320,11 @@ def find_markers(
                 continue
         ra, ca = max(r0 - pad, 0), max(c0 - pad, 0)
         rb, cb = min(r1 + pad, h), min(c1 + pad, w)
-        win = g[ra:rb, ca:cb]
-        blob = lab[ra:rb, ca:cb] == reg.label
-        grown = binary_dilation(blob, structure=disk(2))
-        ring = binary_dilation(grown, structure=disk(1)) & ~grown
-        bg = float(np.median(win[ring])) if ring.any() else float(np.median(g))
+        win = grey(values[ra:rb, ca:cb])
+        blob = lab[ra - wr : rb - wr, ca - wc : cb - wc] == reg.label
+        grown = _dilate(blob, _DISK2)
+        ring = _dilate(grown, _DISK1) & ~grown
+        bg = float(np.median(win[ring])) if ring.any() else float(np.median(grey(values)))
         wts = np.clip(bg - win, 0.0, None) * grown
         total = wts.sum()
         if total <= 0:
@@ -281,6 +332,21 @@ def find_markers(
         rr, cc = np.mgrid[ra:rb, ca:cb]
         out.append(((wts * cc).sum() / total, (wts * rr).sum() / total))
     return np.array(out, float).reshape(-1, 2)
+
+
+def _dilate(mask: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    from scipy.ndimage import binary_dilation
+
+    return binary_dilation(mask, structure=footprint)
+
+
+def _disk(radius: int) -> np.ndarray:
+    """``skimage.morphology.disk(radius)``: pixels within ``radius`` of the centre."""
+    r = np.arange(-radius, radius + 1)
+    return (r[:, None] ** 2 + r[None, :] ** 2 <= radius**2).astype(np.uint8)
+
+
+_DISK1, _DISK2 = _disk(1), _disk(2)
 
 
 def fit_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, float]:
@@ -539,6 +605,8 @@ class Microscope:
         self._option.sitegroup[:] = 0
         self._reference: np.ndarray | None = None
         self._reference_image: np.ndarray | None = None
+        self._outside: np.ndarray | None = None
+        """Mask of the pixels outside the roi (``_view``)."""
 
     def render_ideal(self, data: mujoco.MjData) -> np.ndarray:
         """MuJoCo's RGB rendering (height_px, width_px, 3) uint8 of ``data``: the ideal image."""
@@ -602,7 +670,13 @@ class Microscope:
         return self._reference
 
     def _view(self, image: np.ndarray) -> np.ndarray:
-        return image if self.roi is None else mask_outside(image, self.camera, self.roi)
+        """``image`` as measured: ``mask_outside`` the roi (its mask made once per image size)."""
+        if self.roi is None:
+            return image
+        shape = image.shape[:2]
+        if self._outside is None or self._outside.shape != shape:
+            self._outside = _outside(shape, self.camera, self.roi)
+        return _whiten(image, self._outside)
 
     def measure_image(self, image: np.ndarray, reference_pose: Pose = Pose(0.0, 0.0, 0.0)) -> ImagePose:
         """Stage pose from an image, against the home reference image, with the
