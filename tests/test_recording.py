@@ -348,3 +348,27 @@ def test_cli_move_save(tmp_path, capsys):
     temporal, _static, _ = read_rrd(path)
     assert len(temporal["/microscope/image"]["tick"]) == 8 + 1  # 5 Hz over 1.5 s, plus the final state
     assert len(series(temporal, "/state/x_um")[1]) == 151
+
+
+def test_scalar_columns_are_those_of_rr_scalars(tmp_path):
+    """``ScalarColumns`` (the Arrow array built directly) sends exactly what
+    ``rr.Scalars.columns`` would: the same descriptor, Arrow type and values
+    (NaN and -0.0 included), one scalar a row."""
+    import rerun as rr
+
+    from stage_twin.report.scene import ScalarColumns, time_columns
+
+    values = np.array([1.5, -0.0, math.nan, 1e-300, -7.25, math.inf])
+    idx = time_columns(np.arange(len(values)), np.arange(len(values)) * 0.01)
+    stream = rr.RecordingStream("test")
+    stream.save(tmp_path / "cols.rrd")
+    sent = []
+    stream.send_columns = lambda entity, indexes, columns: sent.append(list(columns))  # type: ignore[method-assign]
+    ScalarColumns(stream, idx).send("a", values)
+    (mine,) = sent[0]
+    (theirs,) = list(rr.Scalars.columns(scalars=values))
+    assert mine.component_descriptor() == theirs.component_descriptor()
+    a, b = mine.as_arrow_array(), theirs.as_arrow_array()
+    assert a.type == b.type and a.offsets.equals(b.offsets)
+    assert np.array_equal(a.values.to_numpy(), b.values.to_numpy(), equal_nan=True)
+    assert np.array_equal(np.signbit(a.values.to_numpy()), np.signbit(values))

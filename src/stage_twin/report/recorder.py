@@ -70,7 +70,7 @@ from ..loop import SAMPLE_FIELDS
 from ..params import ParameterError
 from ..units import PER_M_NM, PER_M_UM
 from .blueprint import SHOWN, default_blueprint, signal_path
-from .scene import SceneColumns, log_static_scene, time_columns
+from .scene import ScalarColumns, SceneColumns, log_static_scene, time_columns
 
 __all__ = [
     "APP_ID",
@@ -264,6 +264,8 @@ class RerunRecorder:
         self._status_type: type | None = None
         self._signals: list[tuple[str, float]] = []
         """(entity path, factor from SI) of each controller signal, in ``Status.signals`` order."""
+        self._signal_values: Any = None
+        """The signals' values of a sample (its ctl_<name> fields, in that order)."""
         self._scene_rows: SceneColumns | None = None
         self._mic_pose: list[tuple[Any, ...]] = []
         """(tick, time, x_um, y_um, theta_deg, and image - truth of each) of each valid frame."""
@@ -395,7 +397,10 @@ class RerunRecorder:
         row[:_TARGET] = _sample_values(s)
         row[_TARGET : _TARGET + 3] = self._target
         if self._signals:
-            row[_TARGET + 3 :] = tuple(status.signals().values())
+            try:  # the loop's sample carries them as ctl_<name> (run_move)
+                row[_TARGET + 3 :] = self._signal_values(s)
+            except KeyError:
+                row[_TARGET + 3 :] = tuple(status.signals().values())
         self._n = k + 1
         self._last_sample = s
         phase = int(s["phase"])
@@ -486,6 +491,8 @@ class RerunRecorder:
         for name in status.signals():
             unit = status.UNITS.get(name, "")
             self._signals.append((signal_path(name, unit), SHOWN[unit][1]))
+        if self._signals:
+            self._signal_values = operator.itemgetter(*(f"ctl_{name}" for name in status.signals()))
         self._rows = np.empty((0, _TARGET + 3 + len(self._signals)))
         self._ticks = np.empty(0, np.int64)
 
@@ -546,15 +553,15 @@ class RerunRecorder:
         return out
 
     def _flush_scalars(self) -> None:
-        import rerun as rr
 
         n = self._n
         # Copies: rerun-sdk 0.41 takes numpy buffers without copying and encodes them
         # later, on its own thread; the buffer rows are overwritten from the next tick on.
         rows, ticks = self._rows[:n].copy(), self._ticks[:n].copy()
         idx = time_columns(ticks, rows[:, _COL["t"]])  # sim_time rounded to ns, as the scene's
+        columns = ScalarColumns(self.stream, idx)
         for path, vals in self._scalar_columns(rows).items():
-            self.stream.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+            columns.send(path, vals)
         self._n = 0
 
     def _flush_microscope(self) -> None:
@@ -580,9 +587,10 @@ class RerunRecorder:
         if self._mic_pose:
             cols = np.array([r[2:] for r in self._mic_pose])
             idx = time_columns([r[0] for r in self._mic_pose], [r[1] for r in self._mic_pose])
+            columns = ScalarColumns(self.stream, idx)
             for j, k in enumerate(("x_um", "y_um", "theta_deg")):
-                send(f"microscope/{k}", indexes=idx, columns=rr.Scalars.columns(scalars=cols[:, j]))
-                send(f"microscope/error/{k}", indexes=idx, columns=rr.Scalars.columns(scalars=cols[:, 3 + j]))
+                columns.send(f"microscope/{k}", cols[:, j])
+                columns.send(f"microscope/error/{k}", cols[:, 3 + j])
         self._mic_sample, self._mic_markers, self._mic_pose = [], [], []
 
     def _stamp(self) -> None:

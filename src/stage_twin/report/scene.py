@@ -19,7 +19,7 @@ from ..params import StageGeometry
 from ..plant.base import SceneGeom
 from ..units import PER_M_MM as MM
 
-__all__ = ["SceneColumns", "log_static_scene", "time_columns"]
+__all__ = ["ScalarColumns", "SceneColumns", "log_static_scene", "time_columns"]
 
 BODY_PATHS = {"world": "scene", "stage": "scene/stage"}
 """Where a shape of each body is drawn (scene/stage carries the stage's transform)."""
@@ -66,6 +66,46 @@ def time_columns(ticks: Any, times: Any) -> list[Any]:
         rr.TimeColumn("tick", sequence=np.asarray(ticks, np.int64)),
         rr.TimeColumn("sim_time", duration=ns.astype("timedelta64[ns]")),
     ]
+
+
+class _Arrow:
+    """A ready Arrow array as a component batch (``rr.ComponentBatchLike``)."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: Any):
+        self.array = array
+
+    def as_arrow_array(self) -> Any:
+        return self.array
+
+
+class ScalarColumns:
+    """``send_columns`` of scalar entities that share one set of rows: each
+    entity's values as the ``Scalars`` column ``rr.Scalars.columns`` makes
+    (one scalar a row, float64), the Arrow array built directly from the
+    numpy values, without the archetype's per-call conversions (about half
+    the cost of a scalar entity's ``send_columns``)."""
+
+    def __init__(self, stream: Any, indexes: list[Any]):
+        import rerun as rr
+
+        self._send = stream.send_columns
+        self._indexes = indexes
+        self._descriptor = rr.Scalars.descriptor_scalars()
+        n = len(indexes[0].as_arrow_array())
+        self._offsets = np.arange(n + 1, dtype=np.int32)
+
+    def send(self, entity: str, values: np.ndarray) -> None:
+        """Send ``values`` (one a row) to ``entity``. The array must not be written
+        afterwards (rerun-sdk 0.41 encodes numpy buffers later, without copying)."""
+        import pyarrow as pa
+        import rerun as rr
+
+        column = rr.ComponentColumn(
+            self._descriptor, _Arrow(pa.array(values, pa.float64())), offsets=self._offsets
+        )
+        self._send(entity, indexes=self._indexes, columns=[column])
 
 
 def log_static_scene(stream: Any, shapes: list[SceneGeom]) -> None:
