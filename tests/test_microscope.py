@@ -220,6 +220,24 @@ def test_roi_view_is_mask_outside(twin):
                 np.testing.assert_array_equal(roi._view(x), mask_outside(x, roi.camera, 0.7e-3))
 
 
+def test_image_buffer_of_the_image_size_renders_the_same_pixels(twin):
+    """The microscope's offscreen buffer is the image's size (less to clear and
+    resolve), not the model's 640 px: the same pixels as a renderer on the
+    model's buffer, and the model's offwidth is left as it was."""
+    vis = twin.model.vis.global_
+    before = (vis.offwidth, vis.offheight)
+    with Microscope(twin.model) as scope, mujoco.Renderer(twin.model, 480, 480) as plain:
+        assert (vis.offwidth, vis.offheight) == before == (640, 640)
+        assert scope._renderer._mjr_context.offWidth == 480
+        assert plain._mjr_context.offWidth == 640
+        for pose in [(0, 0, 0), (60, -40, 5), (-700, 650, 20), (4000, -3000, 12)]:
+            twin.set_pose(Pose.from_user(*pose))
+            plain.update_scene(twin.data, camera="microscope", scene_option=scope._option)
+            plain.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            plain.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+            np.testing.assert_array_equal(scope.render_ideal(twin.data), plain.render())
+
+
 def test_fit_rigid_recovers_a_transform():
     rng = np.random.default_rng(0)
     src = rng.normal(size=(5, 2))

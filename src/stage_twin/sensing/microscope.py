@@ -546,6 +546,20 @@ def _check_gl_backend() -> None:
         )
 
 
+def _renderer(model: mujoco.MjModel, height_px: int, width_px: int) -> mujoco.Renderer:
+    """A ``mujoco.Renderer`` whose offscreen buffer is the image's size, not the
+    model's ``visual/global offwidth, offheight`` (640 in stage.xml; set for this
+    call only): the same pixels (the image is drawn from the buffer's corner
+    either way), less to clear and resolve per frame."""
+    vis = model.vis.global_
+    saved = vis.offwidth, vis.offheight
+    vis.offwidth, vis.offheight = width_px, height_px
+    try:
+        return mujoco.Renderer(model, height_px, width_px)
+    finally:
+        vis.offwidth, vis.offheight = saved
+
+
 class Microscope:
     """One offscreen renderer on a model's "microscope" camera, with the
     reference image at the home pose (rendered once, lazily).
@@ -600,7 +614,7 @@ class Microscope:
         self._reference_rng = np.random.default_rng(ref_seed)
         self._frame_rng = np.random.default_rng(frame_seed_)
         _check_gl_backend()
-        self._renderer: mujoco.Renderer | None = mujoco.Renderer(model, height_px, width_px)
+        self._renderer: mujoco.Renderer | None = _renderer(model, height_px, width_px)
         self._option = mujoco.MjvOption()
         self._option.sitegroup[:] = 0
         self._reference: np.ndarray | None = None
@@ -616,7 +630,7 @@ class Microscope:
         r.update_scene(data, camera=self.camera_name, scene_option=self._option)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        return r.render().copy()
+        return r.render()  # a new array each call
 
     def texture_factor(self, data: mujoco.MjData) -> np.ndarray | None:
         """Brightness factor of each pixel from the core's stain (None without
