@@ -220,22 +220,38 @@ def test_roi_view_is_mask_outside(twin):
                 np.testing.assert_array_equal(roi._view(x), mask_outside(x, roi.camera, 0.7e-3))
 
 
-def test_image_buffer_of_the_image_size_renders_the_same_pixels(twin):
+def test_the_microscope_renders_the_pixels_of_a_plain_renderer(twin, monkeypatch):
     """The microscope's offscreen buffer is the image's size (less to clear and
-    resolve), not the model's 640 px: the same pixels as a renderer on the
-    model's buffer, and the model's offwidth is left as it was."""
+    resolve), not the model's 640 px, and it does not draw the geoms a box hides
+    from the whole image (``drop_hidden``): the same pixels as a renderer on the
+    model's buffer drawing everything, at poses with the glass slide over the
+    whole view, across it (its edges and corners in view, where nothing under it
+    may be dropped) and away; the model's offwidth is left as it was."""
+    from stage_twin.sensing import microscope
+
+    dropped = []
+    real = microscope.drop_hidden
+    monkeypatch.setattr(microscope, "drop_hidden", lambda s, a: dropped.append(real(s, a)) or dropped[-1])
     vis = twin.model.vis.global_
     before = (vis.offwidth, vis.offheight)
+    rng = np.random.default_rng(4)
+    poses = [(0, 0, 0), (60, -40, 5), (-700, 650, 20), (4000, -3000, 12), (-7000, -8000, 10)]
+    for _ in range(30):  # the slide (10 mm square) edge across the 2.4 mm view
+        r, a = rng.uniform(3300, 4700), rng.uniform(0, 2 * math.pi)
+        poses.append((r * math.cos(a), r * math.sin(a), rng.uniform(-30, 30)))
     with Microscope(twin.model) as scope, mujoco.Renderer(twin.model, 480, 480) as plain:
         assert (vis.offwidth, vis.offheight) == before == (640, 640)
         assert scope._renderer._mjr_context.offWidth == 480
         assert plain._mjr_context.offWidth == 640
-        for pose in [(0, 0, 0), (60, -40, 5), (-700, 650, 20), (4000, -3000, 12)]:
+        for pose in poses:
             twin.set_pose(Pose.from_user(*pose))
             plain.update_scene(twin.data, camera="microscope", scene_option=scope._option)
             plain.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
             plain.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-            np.testing.assert_array_equal(scope.render_ideal(twin.data), plain.render())
+            np.testing.assert_array_equal(scope.render_ideal(twin.data), plain.render(), err_msg=str(pose))
+    assert dropped[0] >= 6  # at home the slide hides the plates, rails, carriages
+    assert dropped[3] >= 1  # off the slide the stage plate hides the base plate
+    assert len(set(dropped)) >= 3
 
 
 def test_fit_rigid_recovers_a_transform():

@@ -40,7 +40,10 @@ later frame from its own stream, ``measure_result`` from the run's seed
 (``frame_seed``), so an I row is reproducible.
 
 Rendering uses ``mujoco.Renderer`` with EGL (``stage_twin`` sets ``MUJOCO_GL=egl`` unless set
-otherwise), with shadows and sites turned off so that only the sample shows.
+otherwise), with shadows and sites turned off so that only the sample shows,
+into an offscreen buffer of the image's size; the geoms an opaque box hides
+from the whole image (the plates and rails under the glass slide) are not
+drawn (``drop_hidden``): no pixel changes, a third less to render.
 MuJoCo renders in float32 with the near plane at ``visual/map/znear`` times
 the model extent: at h = 50 mm that is ~1e-6 m of depth resolution and well
 under a nanometre of position rounding, far below a 5 um pixel.
@@ -71,6 +74,7 @@ __all__ = [
     "TissueTexture",
     "camera_model",
     "close_all",
+    "drop_hidden",
     "find_markers",
     "fit_rigid",
     "form_image",
@@ -546,6 +550,88 @@ def _check_gl_backend() -> None:
         )
 
 
+_G = mujoco.mjtGeom
+_BOX, _CYLINDER, _CAPSULE, _SPHERE = (
+    int(t) for t in (_G.mjGEOM_BOX, _G.mjGEOM_CYLINDER, _G.mjGEOM_CAPSULE, _G.mjGEOM_SPHERE)
+)
+HIDDEN_MARGIN = 1e-5
+"""How much farther [m] than an occluding face a geom must lie for ``drop_hidden``."""
+
+
+def drop_hidden(scene: mujoco.MjvScene, aspect: float) -> int:
+    """Drop (type ``mjGEOM_NONE``, which ``mjr_render`` does not draw) the geoms of
+    ``scene`` that an opaque box hides from the whole image: a box face towards
+    the camera that the four corner rays of the view all pass through (so every
+    ray of the image does, the face being flat and convex) hides every geom
+    wholly farther than the face's farthest corner point (by ``HIDDEN_MARGIN``).
+    Their fragments would all fail the depth test or be overdrawn, so the image
+    is the same, pixel for pixel; the renderer is spared filling them (for the
+    microscope, the plates, rails and carriages under the glass slide or the
+    stage plate: about a third of a frame's cost). The view is the mono camera
+    ``mjr_render`` draws with (the mean of the scene's two), 1 % wider, with
+    ``aspect`` the image's width / height; perspective cameras without
+    distortion only (else, and for transparent geoms and types other than box,
+    cylinder, capsule and sphere, nothing is dropped). Returns how many geoms
+    were dropped."""
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    n = scene.ngeom
+    if n == 0 or cam.orthographic or cam.projection != 0 or any(cam.distortion) or not cam.frustum_near > 0:
+        return 0
+    near = float(cam.frustum_near)
+    bottom, top = float(cam.frustum_bottom), float(cam.frustum_top)
+    half_x, half_y = 0.505 * aspect * (top - bottom), 0.505 * (top - bottom)  # 1 % wider than the view
+    mid_x, mid_y = float(cam.frustum_center), 0.5 * (top + bottom)
+    eye = np.asarray(cam.pos, np.float64)
+    forward = np.asarray(cam.forward, np.float64)
+    up = np.asarray(cam.up, np.float64)
+    right = np.cross(forward, up)
+    rays = np.array(  # (4, 3): directions of the corner rays, at unit depth
+        [
+            forward + (mid_x + sx * half_x) / near * right + (mid_y + sy * half_y) / near * up
+            for sx in (-1.0, 1.0)
+            for sy in (-1.0, 1.0)
+        ]
+    )
+    geoms = [scene.geoms[i] for i in range(n)]
+    kind = np.array([g.type for g in geoms])
+    opaque = np.array([g.rgba[3] >= 1.0 for g in geoms])
+    pos = np.array([g.pos for g in geoms], np.float64)  # (n, 3)
+    axes = (
+        np.array([g.mat for g in geoms], np.float64).reshape(n, 3, 3).transpose(0, 2, 1)
+    )  # rows: local x, y, z
+    size = np.array([g.size for g in geoms], np.float64)
+    facing = axes @ forward  # (n, 3): local axis . forward
+    # occluders: opaque boxes; their face most square to the view, towards the camera
+    boxes = np.flatnonzero((kind == _BOX) & opaque)
+    k = np.argmax(np.abs(facing[boxes]), axis=1)
+    normal = axes[boxes, k] * -np.sign(facing[boxes, k])[:, None]  # (b, 3) outward, towards the camera
+    face = pos[boxes] + size[boxes, k, None] * normal
+    across = rays @ normal.T  # (4, b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.einsum("bj,bj->b", face - eye, normal) / across  # (4, b) along each ray
+    hit = eye + depth[..., None] * rays[:, None, :] - pos[boxes]  # (4, b, 3) from the box centre
+    local = np.abs(np.einsum("rbj,bij->rbi", hit, axes[boxes]))  # (4, b, 3) in the box's axes
+    inside = local <= size[boxes]
+    inside[:, np.arange(len(boxes)), k] = True  # the face's own axis: on the face
+    covers = np.all((across < 0) & (depth > 0) & np.all(inside, axis=2), axis=0)
+    if not covers.any():
+        return 0
+    hidden_beyond = float(np.max(depth[:, covers], axis=0).min()) + HIDDEN_MARGIN
+    # the least depth of each geom (box: support along forward; cylinder, capsule: axis + radius)
+    a = np.abs(facing)
+    reach = np.full(n, np.inf)
+    reach[kind == _BOX] = np.einsum("nj,nj->n", a, size)[kind == _BOX]
+    side = size[:, 0] * np.sqrt(np.clip(1.0 - a[:, 2] ** 2, 0.0, None))
+    reach[kind == _CYLINDER] = (a[:, 2] * size[:, 2] + side)[kind == _CYLINDER]
+    reach[kind == _CAPSULE] = (a[:, 2] * size[:, 2] + size[:, 0])[kind == _CAPSULE]
+    reach[kind == _SPHERE] = size[kind == _SPHERE, 0]
+    nearest = (pos - eye) @ forward - reach
+    drop = np.flatnonzero(opaque & (nearest > hidden_beyond))
+    for i in drop:
+        geoms[i].type = _G.mjGEOM_NONE
+    return len(drop)
+
+
 def _renderer(model: mujoco.MjModel, height_px: int, width_px: int) -> mujoco.Renderer:
     """A ``mujoco.Renderer`` whose offscreen buffer is the image's size, not the
     model's ``visual/global offwidth, offheight`` (640 in stage.xml; set for this
@@ -630,6 +716,7 @@ class Microscope:
         r.update_scene(data, camera=self.camera_name, scene_option=self._option)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        drop_hidden(r.scene, r.width / r.height)
         return r.render()  # a new array each call
 
     def texture_factor(self, data: mujoco.MjData) -> np.ndarray | None:
