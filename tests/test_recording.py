@@ -372,3 +372,104 @@ def test_scalar_columns_are_those_of_rr_scalars(tmp_path):
     assert a.type == b.type and a.offsets.equals(b.offsets)
     assert np.array_equal(a.values.to_numpy(), b.values.to_numpy(), equal_nan=True)
     assert np.array_equal(np.signbit(a.values.to_numpy()), np.signbit(values))
+
+
+def _content(path):
+    """The recording's rows per entity and kind (temporal or static), each entity's
+    rows in tick order (the file's order of entities and chunks aside), without
+    what differs between two runs of the same move (its wall time, the start time)."""
+    temporal, static, _ = read_rrd(path)
+    out = {}
+    for kind, data in (("temporal", temporal), ("static", static)):
+        for entity, columns in data.items():
+            if entity == "/__properties":
+                columns = {k: v for k, v in columns.items() if k != "RecordingInfo:start_time"}
+            rows = [dict(zip(columns, values)) for values in zip(*columns.values())]
+            if entity == "/run/summary":
+                for row in rows:
+                    doc = json.loads(row["TextDocument:text"][0].strip("`\njson"))
+                    doc.pop("wall_time_s")
+                    row["TextDocument:text"] = doc
+            out[kind, entity] = sorted(rows, key=lambda r: r.get("tick", -1))  # stable: same-tick order kept
+    return repr(sorted(out.items()))  # repr: NaN equals NaN
+
+
+def test_microscope_thread_records_what_the_synchronous_recorder_does(tmp_path):
+    """Frames rendered, measured and encoded on the microscope's thread (the
+    default) give the recording of taking each at its tick, entity by entity:
+    the images (JPEG bytes), marks, measured poses in order at their ticks, with
+    shot noise, texture and a roi, the final frame's image pose too; the thread
+    is gone after close."""
+    from stage_twin.params import MicroscopeParams, TwinParams
+
+    config = MoveConfig(
+        target=Pose.from_user(-60, 40, 3),
+        controller="shooting",
+        max_time=2.0,
+        twin=TwinParams(microscope=MicroscopeParams.typical()),
+    )
+    content, poses = [], []
+    for thread in (True, False):
+        path = tmp_path / f"thread_{thread}.rrd"
+        rec = RerunRecorder(
+            path,
+            microscope_every=3,
+            flush_every=23,
+            microscope_roi=1.0e-3,
+            microscope_thread=thread,
+            name="thread",
+        )
+        with rec:
+            run_move(config, seed=5, recorder=rec)
+        assert rec._frames is not None and (rec._frames._thread is not None) == thread
+        assert rec._frames._thread is None or not rec._frames._thread.is_alive()
+        content.append(_content(path))
+        poses.append(rec.final_image_pose)
+    assert content[0] == content[1]
+    assert repr(poses[0]) == repr(poses[1]) and poses[0] is not None
+    temporal, _, _ = read_rrd(tmp_path / "thread_True.rrd")
+    assert len(temporal["/microscope/x_um"]["tick"]) > 10  # valid frames (the roi's marks in view)
+    ticks = temporal["/microscope/image"]["tick"]
+    assert ticks == sorted(ticks) and len(ticks) == len(range(0, 201, 3)) + 1  # and the final frame
+    assert len(set(map(bytes, (b[0] for b in temporal["/microscope/image"]["EncodedImage:blob"])))) > 10
+
+
+@pytest.mark.parametrize("thread", [True, False])
+def test_a_microscope_that_fails_is_disabled_once(tmp_path, monkeypatch, thread):
+    """No GL (the renderer raises): one WARN at the first frame's tick, no images,
+    the run recorded to the end, on the thread as without it."""
+    from stage_twin.sensing import microscope
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no EGL device")
+
+    monkeypatch.setattr(microscope, "Microscope", broken)
+    path = tmp_path / "nogl.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.5, hold_time=0.2)
+    with RerunRecorder(path, microscope_every=4, microscope_thread=thread) as rec:
+        result = run_move(config, recorder=rec)
+    assert rec.final_image_pose is None
+    temporal, _, _ = read_rrd(path)
+    assert "/microscope/image" not in temporal
+    warnings = [tx for lv, tx in texts(temporal) if "microscope disabled" in tx]
+    assert warnings == ["microscope disabled: RuntimeError: no EGL device"]
+    log = temporal["/run/log"]
+    assert log["tick"][[tx[0] for tx in log["TextLog:text"]].index(warnings[0])] == 0
+    _, x = series(temporal, "/state/x_um")
+    assert len(x) == len(result.samples["t"])
+
+
+def test_exception_midway_keeps_the_frames_taken(tmp_path):
+    """A run that raises with the microscope's thread at work: the file is
+    complete, with every frame taken before the exception, in order."""
+    path = tmp_path / "boom_frames.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
+    with (
+        pytest.raises(RuntimeError, match="cable"),
+        _Boom(path, microscope_every=3, flush_every=1000) as rec,
+    ):
+        run_move(config, recorder=rec)
+    temporal, _static, _ = read_rrd(path)
+    assert temporal["/microscope/image"]["tick"] == list(range(0, 40, 3))
+    assert temporal["/microscope/sample"]["tick"] == list(range(0, 40, 3))
+    assert any(lv == "ERROR" and "sensor cable pulled" in tx for lv, tx in texts(temporal))

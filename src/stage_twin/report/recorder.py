@@ -40,8 +40,12 @@ z up; ``report.scene``)::
 Cost: per tick, ``tick`` copies the sample into a row of a buffer; every
 ``flush_every`` ticks the rows go out as columns, one ``send_columns`` per
 entity (the scene with them, its labels, colours and sizes logged once, static).
+The microscope's frames are rendered, measured and JPEG-encoded on a thread of
+their own (``microscope_thread``), overlapping the physics on another core; the
+main thread copies the state at the frame's tick and logs the frames in order.
 
-Robustness: ``finish`` always flushes and closes the stream. Used as a
+Robustness: ``finish`` always flushes and closes the stream (each flush and
+``close`` first wait for the frames taken so far and log them). Used as a
 context manager, ``__exit__`` also closes it, and if the block raised, logs
 the exception to ``run/log`` at ERROR level first: a run that dies midway
 still leaves a complete, readable file. ``close`` is idempotent.
@@ -49,6 +53,7 @@ still leaves a complete, readable file. ``close`` is idempotent.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import errno
 import io
@@ -56,9 +61,11 @@ import ipaddress
 import logging
 import operator
 import socket
+import threading
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -211,6 +218,14 @@ class RerunRecorder:
         are buffered and sent as columns every N ticks (and by ``close``; a
         run that stops or raises loses nothing); the images and the text
         log are logged as they come.
+    microscope_thread: render, measure and encode the microscope's frames on
+        a thread of their own (default), which overlaps them with the physics
+        (MuJoCo's stepping and rendering release the GIL); the main thread
+        copies the state at the frame's tick and logs the finished frames in
+        order at later ticks, and waits for them at each flush, at the end of
+        a move and on close (so what a flush sends is what the synchronous
+        recorder would have sent by then). False: each frame at its tick. The
+        recording is the same either way.
     """
 
     def __init__(
@@ -230,6 +245,7 @@ class RerunRecorder:
         jpeg_quality: int = 90,
         scene_every: int = 5,
         flush_every: int = 200,
+        microscope_thread: bool = True,
     ):
         import rerun as rr
 
@@ -281,7 +297,9 @@ class RerunRecorder:
         self._tick = 0
         self._phase: int | None = None
         self._phases: dict[int, str] = {}
-        self._scope: Any = None
+        self.microscope_thread = bool(microscope_thread)
+        self._frames: _Frames | None = None
+        """The microscope's frames being taken (created at the first frame)."""
         self._plant: Any = None
         self._config: Any = None
         self._seed: Any = 0
@@ -328,7 +346,8 @@ class RerunRecorder:
         self.close()
 
     def close(self) -> None:
-        """Flush and close the stream (idempotent); also closes the microscope renderer."""
+        """Flush and close the stream (idempotent); also stops the microscope's
+        thread (after its frames, which the flush logs) and closes its renderer."""
         if self._closed:
             return
         try:
@@ -345,9 +364,8 @@ class RerunRecorder:
             if not self._owns_server:  # the server lives until the process exits
                 self.stream.disconnect()
         finally:
-            if self._scope is not None:
-                self._scope.close()
-                self._scope = None
+            if self._frames is not None:
+                self._frames.close()
 
     # -- Recorder protocol ----------------------------------------------------------------
     def start(self, config: Any, seed: int, plant: Any) -> None:
@@ -438,7 +456,7 @@ class RerunRecorder:
             self._scene(self._last_sample, self._tick - 1)
         image = None
         if self._microscope_enabled and self._tick > 0:
-            image = self._microscope(Pose(*map(float, result.final_true)))
+            image = self._microscope(Pose(*map(float, result.final_true)), wait=True)
         self._log_text(
             f"move ended: {result.reason} after {result.sim_time:.2f} s",
             "INFO" if result.converged else "WARN",
@@ -458,7 +476,7 @@ class RerunRecorder:
                 from ..sensing.microscope import frame_seed
 
                 rng = np.random.default_rng(frame_seed(result.seed))
-                self.final_image_pose = self._microscope(Pose(*map(float, result.final_true)), rng)
+                self.final_image_pose = self._microscope(Pose(*map(float, result.final_true)), rng, wait=True)
             summary = result.summary()
             if self.final_image_pose is not None:
                 summary["image"] = self.final_image_pose.to_user()
@@ -509,6 +527,8 @@ class RerunRecorder:
         per-tick scalars, the scene rows and the microscope's measurements."""
         if self._closed:
             return
+        if self._frames is not None:
+            self._log_frames(wait=True)  # the frames taken so far, in this flush
         if self._n:
             self._flush_scalars()
         if self._scene_rows is not None:
@@ -593,20 +613,21 @@ class RerunRecorder:
                 columns.send(f"microscope/error/{k}", cols[:, 3 + j])
         self._mic_sample, self._mic_markers, self._mic_pose = [], [], []
 
-    def _stamp(self) -> None:
-        """Set the stream's time to the latest tick, for a ``log`` call (the
-        columns carry their own times; most ticks log nothing)."""
-        if self._stamped != self._now:
-            i, t = self._now
+    def _stamp(self, at: tuple[int, float] | None = None) -> None:
+        """Set the stream's time to the latest tick (or to ``at``: (tick, sim_time)),
+        for a ``log`` call (the columns carry their own times; most ticks log nothing)."""
+        now = self._now if at is None else at
+        if self._stamped != now:
+            i, t = now
             self.stream.set_time("tick", sequence=i)
             self.stream.set_time("sim_time", duration=float(t))
-            self._stamped = self._now
+            self._stamped = now
 
-    def _log_text(self, text: str, level: str) -> None:
+    def _log_text(self, text: str, level: str, at: tuple[int, float] | None = None) -> None:
         import rerun as rr
 
         if not self._closed:
-            self._stamp()
+            self._stamp(at)
             self.stream.log("run/log", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
     def _series_styles(self, status: type[Status]) -> None:
@@ -624,47 +645,72 @@ class RerunRecorder:
         assert self._scene_rows is not None
         self._scene_rows.add(i, s["t"], Pose(s["x"], s["y"], s["theta"]), s, self._plant.hinge_points())
 
-    def _microscope(self, pose: Pose, rng: Any = None) -> Any:
+    def _microscope(self, pose: Pose, rng: Any = None, wait: bool = False) -> Any:
+        """Take a frame of the plant's present state at the latest tick (true pose
+        ``pose``; ``rng``: its shot noise, default the microscope's stream); log
+        the frames finished so far. ``wait``: wait for this one too and return
+        its ImagePose (None if the microscope failed)."""
+        from ..sensing.microscope import Microscope
+
+        model, data = self._plant.render_target()
+        if self._frames is None:
+            params, seed, px, roi = (
+                self._config.twin.microscope,
+                self._seed,
+                self.microscope_px,
+                self.microscope_roi,
+            )
+            self._frames = _Frames(
+                model,
+                lambda: Microscope(model, px, params=params, seed=seed, roi=roi),
+                self._image,
+                background=self.microscope_thread,
+            )
+        i, t = self._now
+        self._frames.submit(i, t, pose, data, rng, self.microscope_reference)
+        return self._log_frames(wait)
+
+    def _log_frames(self, wait: bool) -> Any:
+        """Log the finished frames, in the order they were taken (``wait``: all of
+        them); returns the ImagePose of the last (None if none, or failed)."""
         import rerun as rr
 
-        from ..sensing.microscope import Microscope, stage_point_pixel
-
-        try:
-            model, data = self._plant.render_target()
-            if self._scope is None:
-                self._scope = Microscope(
-                    model,
-                    self.microscope_px,
-                    params=self._config.twin.microscope,
-                    seed=self._seed,
-                    roi=self.microscope_roi,
+        assert self._frames is not None
+        meas = None
+        for frame in self._frames.collect(wait):
+            meas = None
+            if not self._microscope_enabled:  # a frame before failed: the ones after are dropped
+                continue
+            at = (frame.tick, frame.time)
+            if frame.error is not None:  # no GL here: say so once and stop trying
+                exc = frame.error
+                self._log_text(f"microscope disabled: {type(exc).__name__}: {exc}", "WARN", at)
+                self._microscope_enabled = False
+                continue
+            if not self._mic_styled:
+                self._mic_styled = True
+                self.stream.log(
+                    "microscope/sample",
+                    rr.Points2D.from_fields(radii=4.0, colors=[(0, 200, 0)], labels=["sample (Eq. 29)"]),
+                    static=True,
                 )
-            meas, img = self._scope.measure(data, rng, self.microscope_reference)
-        except Exception as exc:  # no GL here: say so once and stop trying
-            self._log_text(f"microscope disabled: {type(exc).__name__}: {exc}", "WARN")
-            self._microscope_enabled = False
-            return None
-        if not self._mic_styled:
-            self._mic_styled = True
-            self.stream.log(
-                "microscope/sample",
-                rr.Points2D.from_fields(radii=4.0, colors=[(0, 200, 0)], labels=["sample (Eq. 29)"]),
-                static=True,
-            )
-            self.stream.log(
-                "microscope/markers", rr.Points2D.from_fields(radii=3.0, colors=[(255, 200, 0)]), static=True
-            )
-        self._stamp()
-        self.stream.log("microscope/image", self._image(img))
-        i, t = self._now
-        self._mic_sample.append((i, t, stage_point_pixel(self._scope.camera, pose)))
-        markers = meas.pixels
-        if markers is not None and len(markers):
-            self._mic_markers.append((i, t, np.asarray(markers, np.float64).reshape(-1, 2)))
-        if meas.valid:
-            m = meas.to_user()
-            truth = pose.to_user()
-            self._mic_pose.append((i, t, *m, *(v - tv for v, tv in zip(m, truth))))
+                self.stream.log(
+                    "microscope/markers",
+                    rr.Points2D.from_fields(radii=3.0, colors=[(255, 200, 0)]),
+                    static=True,
+                )
+            self._stamp(at)
+            self.stream.log("microscope/image", frame.image)
+            i, t = at
+            self._mic_sample.append((i, t, frame.sample_px))
+            meas = frame.meas
+            markers = meas.pixels
+            if markers is not None and len(markers):
+                self._mic_markers.append((i, t, np.asarray(markers, np.float64).reshape(-1, 2)))
+            if meas.valid:
+                m = meas.to_user()
+                truth = frame.pose.to_user()
+                self._mic_pose.append((i, t, *m, *(v - tv for v, tv in zip(m, truth))))
         return meas
 
     def _image(self, img: np.ndarray) -> Any:
@@ -680,3 +726,135 @@ class RerunRecorder:
         out = io.BytesIO()
         Image.fromarray(np.ascontiguousarray(img)).save(out, format="JPEG", quality=self.jpeg_quality)
         return rr.EncodedImage(contents=out.getvalue(), media_type="image/jpeg")
+
+
+class _Frame(NamedTuple):
+    """A microscope frame: taken at control tick ``tick``, sim time ``time``, of the
+    state with true pose ``pose``; measured (``meas``, the ImagePose), encoded
+    for the log (``image``), the sample point's pixel; or the ``error`` it raised."""
+
+    tick: int
+    time: float
+    pose: Pose
+    meas: Any = None
+    image: Any = None
+    sample_px: Any = None
+    error: BaseException | None = None
+
+
+class _Frames:
+    """The microscope's frames, taken in order: each is rendered, measured and
+    encoded, on a thread of its own (``background``) or at once.
+
+    The thread owns the ``Microscope`` (made by ``make_scope`` at its first frame;
+    its GL context is current there) and takes the frames one after the other, so
+    they are those of the synchronous recorder, shot noise included. ``submit``
+    copies the state into one of a few reused MjData (mj_copyData) and waits
+    while ``DEPTH`` frames are in the works; ``collect`` hands over the finished
+    frames in order. A frame that raises becomes a frame with ``error``."""
+
+    DEPTH = 2
+    """Frames in the works at most (then ``submit`` waits for the oldest)."""
+    CLOSE_TIMEOUT = 30.0
+    """Seconds ``close`` waits for the thread to finish its frame."""
+
+    def __init__(
+        self, model: Any, make_scope: Callable[[], Any], encode: Callable[[np.ndarray], Any], background: bool
+    ):
+        self._model = model
+        self._make_scope = make_scope
+        self._encode = encode
+        self._scope: Any = None
+        self._done: collections.deque[_Frame] = collections.deque()
+        self._busy = 0
+        """Frames submitted and not finished."""
+        self._free: list[Any] = []
+        """MjData to copy the next states into."""
+        self._used: collections.deque[Any] = collections.deque()
+        """The MjData of the frames in the works and finished, in order."""
+        self._cv = threading.Condition()
+        self._tasks: collections.deque[Any] = collections.deque()
+        self._thread: threading.Thread | None = None
+        self._stop = False
+        if background:
+            self._thread = threading.Thread(target=self._run, name="stage-twin microscope", daemon=True)
+            self._thread.start()
+
+    def submit(self, tick: int, time: float, pose: Pose, data: Any, rng: Any, reference: Pose) -> None:
+        if self._thread is None:
+            self._done.append(self._take((tick, time, pose, data, rng, reference)))
+            return
+        import mujoco
+
+        with self._cv:
+            while self._busy >= self.DEPTH and self._thread.is_alive():
+                self._cv.wait(0.5)
+            copy = self._free.pop() if self._free else mujoco.MjData(self._model)
+            mujoco.mj_copyData(copy, self._model, data)
+            self._used.append(copy)
+            self._busy += 1
+            self._tasks.append((tick, time, pose, copy, rng, reference))
+            self._cv.notify_all()
+
+    def collect(self, wait: bool) -> list[_Frame]:
+        """The frames finished since the last call, in order (``wait``: all submitted)."""
+        with self._cv:
+            while wait and self._busy and self._thread is not None and self._thread.is_alive():
+                self._cv.wait(0.5)
+            out = list(self._done)
+            self._done.clear()
+            for _ in out:
+                if self._used:
+                    self._free.append(self._used.popleft())
+        return out
+
+    def close(self) -> None:
+        """Stop the thread after its frames (closing the renderer there)."""
+        if self._thread is None:
+            if self._scope is not None:
+                self._scope.close()
+                self._scope = None
+            return
+        with self._cv:
+            self._stop = True
+            self._cv.notify_all()
+        self._thread.join(self.CLOSE_TIMEOUT)
+
+    def _take(self, task: tuple[Any, ...]) -> _Frame:
+        from ..sensing.microscope import stage_point_pixel
+
+        tick, time, pose, data, rng, reference = task
+        try:
+            if self._scope is None:
+                self._scope = self._make_scope()
+            meas, img = self._scope.measure(data, rng, reference)
+            return _Frame(
+                tick, time, pose, meas, self._encode(img), stage_point_pixel(self._scope.camera, pose)
+            )
+        except Exception as exc:
+            return _Frame(tick, time, pose, error=exc)
+
+    def _run(self) -> None:
+        try:
+            while True:
+                with self._cv:
+                    while not self._tasks and not self._stop:
+                        self._cv.wait()
+                    if not self._tasks:
+                        return
+                    task = self._tasks.popleft()
+                try:
+                    frame = self._take(task)
+                except BaseException as exc:  # whatever it was, the frame failed
+                    frame = _Frame(task[0], task[1], task[2], error=exc)
+                with self._cv:
+                    self._done.append(frame)
+                    self._busy -= 1
+                    self._cv.notify_all()
+        finally:
+            if self._scope is not None:
+                self._scope.close()
+                self._scope = None
+            with self._cv:
+                self._busy = 0
+                self._cv.notify_all()

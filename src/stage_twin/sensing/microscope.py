@@ -55,6 +55,7 @@ import dataclasses
 import functools
 import itertools
 import math
+import threading
 import weakref
 from dataclasses import dataclass, field
 from typing import Any
@@ -638,12 +639,16 @@ def _renderer(model: mujoco.MjModel, height_px: int, width_px: int) -> mujoco.Re
     call only): the same pixels (the image is drawn from the buffer's corner
     either way), less to clear and resolve per frame."""
     vis = model.vis.global_
-    saved = vis.offwidth, vis.offheight
-    vis.offwidth, vis.offheight = width_px, height_px
-    try:
-        return mujoco.Renderer(model, height_px, width_px)
-    finally:
-        vis.offwidth, vis.offheight = saved
+    with _RENDERER_LOCK:  # microscopes on one model may be made on two threads (the recorder's)
+        saved = vis.offwidth, vis.offheight
+        vis.offwidth, vis.offheight = width_px, height_px
+        try:
+            return mujoco.Renderer(model, height_px, width_px)
+        finally:
+            vis.offwidth, vis.offheight = saved
+
+
+_RENDERER_LOCK = threading.Lock()
 
 
 class Microscope:
