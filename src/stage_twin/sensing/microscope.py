@@ -40,7 +40,10 @@ later frame from its own stream, ``measure_result`` from the run's seed
 (``frame_seed``), so an I row is reproducible.
 
 Rendering uses ``mujoco.Renderer`` with EGL (``stage_twin`` sets ``MUJOCO_GL=egl`` unless set
-otherwise), with shadows and sites turned off so that only the sample shows.
+otherwise), with shadows and sites turned off so that only the sample shows,
+into an offscreen buffer of the image's size; the geoms an opaque box hides
+from the whole image (the plates and rails under the glass slide) are not
+drawn (``drop_hidden``): no pixel changes, a third less to render.
 MuJoCo renders in float32 with the near plane at ``visual/map/znear`` times
 the model extent: at h = 50 mm that is ~1e-6 m of depth resolution and well
 under a nanometre of position rounding, far below a 5 um pixel.
@@ -49,8 +52,10 @@ under a nanometre of position rounding, far below a 5 um pixel.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
+import threading
 import weakref
 from dataclasses import dataclass, field
 from typing import Any
@@ -70,6 +75,7 @@ __all__ = [
     "TissueTexture",
     "camera_model",
     "close_all",
+    "drop_hidden",
     "find_markers",
     "fit_rigid",
     "form_image",
@@ -216,22 +222,65 @@ def stage_point_pixel(camera: CameraModel, pose: Pose, point_b=(0.0, 0.0)) -> np
 def mask_outside(image: np.ndarray, camera: CameraModel, radius: float) -> np.ndarray:
     """A copy of ``image`` with every pixel farther than ``radius`` [m] from the
     optical axis set to white (a circular region of interest)."""
-    h, w = image.shape[:2]
+    return _whiten(image, _outside(image.shape[:2], camera, radius))
+
+
+def _outside(shape: tuple[int, ...], camera: CameraModel, radius: float) -> np.ndarray:
+    """Mask of the pixels of an image of ``shape`` farther than ``radius`` [m] from the optical axis."""
+    h, w = shape
     rows, cols = np.mgrid[0:h, 0:w]
     cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    return np.hypot(cols - cx, rows - cy) * camera.m_per_px > radius
+
+
+def _whiten(image: np.ndarray, outside: np.ndarray) -> np.ndarray:
     out = np.array(image, copy=True)
-    out[np.hypot(cols - cx, rows - cy) * camera.m_per_px > radius] = 255 if out.dtype == np.uint8 else 1.0
+    out[outside] = 255 if out.dtype == np.uint8 else 1.0
     return out
 
 
 # -- marker detection and fitting -----------------------------------------------------------
-def _grey(image: np.ndarray) -> np.ndarray:
+def _levels(image: np.ndarray) -> tuple[np.ndarray, float | None]:
+    """The grey level of ``image`` as (values, scale): grey = values * scale,
+    or the values themselves with scale None. For 8-bit RGB the values are
+    R + G + B in uint16, summed from the three channel views (the same sums as
+    ``img[..., :3].sum(axis=-1, dtype=np.uint16)``, several times faster)."""
     img = np.asarray(image)
     if img.ndim == 3:
         if img.dtype == np.uint8:
-            return img[..., :3].sum(axis=-1, dtype=np.uint16) * (1.0 / 765.0)
-        return img[..., :3].mean(axis=-1, dtype=np.float64)
-    return img * (1.0 / 255.0) if img.dtype == np.uint8 else img.astype(np.float64)
+            if img.shape[-1] < 3:
+                return img[..., :3].sum(axis=-1, dtype=np.uint16), 1.0 / 765.0
+            s = img[..., 0].astype(np.uint16)
+            s += img[..., 1]
+            s += img[..., 2]
+            return s, 1.0 / 765.0
+        return img[..., :3].mean(axis=-1, dtype=np.float64), None
+    return (img, 1.0 / 255.0) if img.dtype == np.uint8 else (img.astype(np.float64), None)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    """Grey level 0..1 (float64) of each pixel: the mean of R, G, B."""
+    values, scale = _levels(image)
+    return values if scale is None else values * scale
+
+
+@functools.lru_cache(maxsize=64)
+def _level_threshold(scale: float, threshold: float, top: int) -> int:
+    """The integer k with (i * scale < threshold) == (i < k) for integers i in
+    [0, top]: the count of those below (a prefix, the products rising with i)."""
+    return int(np.count_nonzero(np.arange(top + 1) * scale < threshold))
+
+
+def _dark(image: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """(mask of grey < ``threshold``, values, scale) of ``image`` (``_levels``):
+    with integer levels compared as integers, the same mask as ``_grey(image) <
+    threshold`` without forming the float image."""
+    values, scale = _levels(image)
+    if scale is None:
+        return values < threshold, values, None
+    top = int(np.iinfo(values.dtype).max)
+    k = _level_threshold(scale, float(threshold), top)
+    return (values < k if k <= top else np.ones(values.shape, bool)), values, scale
 
 
 def find_markers(
@@ -243,19 +292,31 @@ def find_markers(
     ``marker_radius_px`` is given, whose area is within a factor 2 of
     pi r^2; the centroid is weighted by darkness below the local background
     over the blob grown by 2 px, so anti-aliased edge pixels count too.
-    """
-    from scipy.ndimage import binary_dilation
-    from skimage.measure import label, regionprops
-    from skimage.morphology import disk
 
-    g = _grey(image)
-    h, w = g.shape
-    mask = g < threshold
-    lab = label(mask, connectivity=2)
-    out = []
+    Only the rectangle around the dark pixels (plus the 3 px margin a blob's
+    window takes) is labelled: outside it there is nothing to label, and
+    labels are numbered in raster order, which a sub-rectangle keeps, so the
+    blobs and their order are those of labelling the whole image.
+    """
+    from skimage.measure import label, regionprops
+
+    mask, values, scale = _dark(image, threshold)
+    grey = (lambda v: v) if scale is None else (lambda v: v * scale)  # of a window of values
+    h, w = mask.shape
     pad = 3
+    dark_rows = np.flatnonzero(mask.any(axis=1))
+    if len(dark_rows) == 0:
+        return np.empty((0, 2))
+    dark_cols = np.flatnonzero(mask.any(axis=0))
+    wr, wc = max(int(dark_rows[0]) - pad, 0), max(int(dark_cols[0]) - pad, 0)
+    lab = label(
+        mask[wr : min(int(dark_rows[-1]) + 1 + pad, h), wc : min(int(dark_cols[-1]) + 1 + pad, w)],
+        connectivity=2,
+    )
+    out = []
     for reg in regionprops(lab):
         r0, c0, r1, c1 = reg.bbox
+        r0, c0, r1, c1 = r0 + wr, c0 + wc, r1 + wr, c1 + wc  # in the image
         if r0 == 0 or c0 == 0 or r1 == h or c1 == w:
             continue
         if marker_radius_px is not None:
@@ -264,11 +325,11 @@ def find_markers(
                 continue
         ra, ca = max(r0 - pad, 0), max(c0 - pad, 0)
         rb, cb = min(r1 + pad, h), min(c1 + pad, w)
-        win = g[ra:rb, ca:cb]
-        blob = lab[ra:rb, ca:cb] == reg.label
-        grown = binary_dilation(blob, structure=disk(2))
-        ring = binary_dilation(grown, structure=disk(1)) & ~grown
-        bg = float(np.median(win[ring])) if ring.any() else float(np.median(g))
+        win = grey(values[ra:rb, ca:cb])
+        blob = lab[ra - wr : rb - wr, ca - wc : cb - wc] == reg.label
+        grown = _dilate(blob, _DISK2)
+        ring = _dilate(grown, _DISK1) & ~grown
+        bg = float(np.median(win[ring])) if ring.any() else float(np.median(grey(values)))
         wts = np.clip(bg - win, 0.0, None) * grown
         total = wts.sum()
         if total <= 0:
@@ -276,6 +337,21 @@ def find_markers(
         rr, cc = np.mgrid[ra:rb, ca:cb]
         out.append(((wts * cc).sum() / total, (wts * rr).sum() / total))
     return np.array(out, float).reshape(-1, 2)
+
+
+def _dilate(mask: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    from scipy.ndimage import binary_dilation
+
+    return binary_dilation(mask, structure=footprint)
+
+
+def _disk(radius: int) -> np.ndarray:
+    """``skimage.morphology.disk(radius)``: pixels within ``radius`` of the centre."""
+    r = np.arange(-radius, radius + 1)
+    return (r[:, None] ** 2 + r[None, :] ** 2 <= radius**2).astype(np.uint8)
+
+
+_DISK1, _DISK2 = _disk(1), _disk(2)
 
 
 def fit_rigid(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, float]:
@@ -475,6 +551,106 @@ def _check_gl_backend() -> None:
         )
 
 
+_G = mujoco.mjtGeom
+_BOX, _CYLINDER, _CAPSULE, _SPHERE = (
+    int(t) for t in (_G.mjGEOM_BOX, _G.mjGEOM_CYLINDER, _G.mjGEOM_CAPSULE, _G.mjGEOM_SPHERE)
+)
+HIDDEN_MARGIN = 1e-5
+"""How much farther [m] than an occluding face a geom must lie for ``drop_hidden``."""
+
+
+def drop_hidden(scene: mujoco.MjvScene, aspect: float) -> int:
+    """Drop (type ``mjGEOM_NONE``, which ``mjr_render`` does not draw) the geoms of
+    ``scene`` that an opaque box hides from the whole image: a box face towards
+    the camera that the four corner rays of the view all pass through (so every
+    ray of the image does, the face being flat and convex) hides every geom
+    wholly farther than the face's farthest corner point (by ``HIDDEN_MARGIN``).
+    Their fragments would all fail the depth test or be overdrawn, so the image
+    is the same, pixel for pixel; the renderer is spared filling them (for the
+    microscope, the plates, rails and carriages under the glass slide or the
+    stage plate: about a third of a frame's cost). The view is the mono camera
+    ``mjr_render`` draws with (the mean of the scene's two), 1 % wider, with
+    ``aspect`` the image's width / height; perspective cameras without
+    distortion only (else, and for transparent geoms and types other than box,
+    cylinder, capsule and sphere, nothing is dropped). Returns how many geoms
+    were dropped."""
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    n = scene.ngeom
+    if n == 0 or cam.orthographic or cam.projection != 0 or any(cam.distortion) or not cam.frustum_near > 0:
+        return 0
+    near = float(cam.frustum_near)
+    bottom, top = float(cam.frustum_bottom), float(cam.frustum_top)
+    half_x, half_y = 0.505 * aspect * (top - bottom), 0.505 * (top - bottom)  # 1 % wider than the view
+    mid_x, mid_y = float(cam.frustum_center), 0.5 * (top + bottom)
+    eye = np.asarray(cam.pos, np.float64)
+    forward = np.asarray(cam.forward, np.float64)
+    up = np.asarray(cam.up, np.float64)
+    right = np.cross(forward, up)
+    rays = np.array(  # (4, 3): directions of the corner rays, at unit depth
+        [
+            forward + (mid_x + sx * half_x) / near * right + (mid_y + sy * half_y) / near * up
+            for sx in (-1.0, 1.0)
+            for sy in (-1.0, 1.0)
+        ]
+    )
+    geoms = [scene.geoms[i] for i in range(n)]
+    kind = np.array([g.type for g in geoms])
+    opaque = np.array([g.rgba[3] >= 1.0 for g in geoms])
+    pos = np.array([g.pos for g in geoms], np.float64)  # (n, 3)
+    axes = (
+        np.array([g.mat for g in geoms], np.float64).reshape(n, 3, 3).transpose(0, 2, 1)
+    )  # rows: local x, y, z
+    size = np.array([g.size for g in geoms], np.float64)
+    facing = axes @ forward  # (n, 3): local axis . forward
+    # occluders: opaque boxes; their face most square to the view, towards the camera
+    boxes = np.flatnonzero((kind == _BOX) & opaque)
+    k = np.argmax(np.abs(facing[boxes]), axis=1)
+    normal = axes[boxes, k] * -np.sign(facing[boxes, k])[:, None]  # (b, 3) outward, towards the camera
+    face = pos[boxes] + size[boxes, k, None] * normal
+    across = rays @ normal.T  # (4, b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.einsum("bj,bj->b", face - eye, normal) / across  # (4, b) along each ray
+    hit = eye + depth[..., None] * rays[:, None, :] - pos[boxes]  # (4, b, 3) from the box centre
+    local = np.abs(np.einsum("rbj,bij->rbi", hit, axes[boxes]))  # (4, b, 3) in the box's axes
+    inside = local <= size[boxes]
+    inside[:, np.arange(len(boxes)), k] = True  # the face's own axis: on the face
+    covers = np.all((across < 0) & (depth > 0) & np.all(inside, axis=2), axis=0)
+    if not covers.any():
+        return 0
+    hidden_beyond = float(np.max(depth[:, covers], axis=0).min()) + HIDDEN_MARGIN
+    # the least depth of each geom (box: support along forward; cylinder, capsule: axis + radius)
+    a = np.abs(facing)
+    reach = np.full(n, np.inf)
+    reach[kind == _BOX] = np.einsum("nj,nj->n", a, size)[kind == _BOX]
+    side = size[:, 0] * np.sqrt(np.clip(1.0 - a[:, 2] ** 2, 0.0, None))
+    reach[kind == _CYLINDER] = (a[:, 2] * size[:, 2] + side)[kind == _CYLINDER]
+    reach[kind == _CAPSULE] = (a[:, 2] * size[:, 2] + size[:, 0])[kind == _CAPSULE]
+    reach[kind == _SPHERE] = size[kind == _SPHERE, 0]
+    nearest = (pos - eye) @ forward - reach
+    drop = np.flatnonzero(opaque & (nearest > hidden_beyond))
+    for i in drop:
+        geoms[i].type = _G.mjGEOM_NONE
+    return len(drop)
+
+
+def _renderer(model: mujoco.MjModel, height_px: int, width_px: int) -> mujoco.Renderer:
+    """A ``mujoco.Renderer`` whose offscreen buffer is the image's size, not the
+    model's ``visual/global offwidth, offheight`` (640 in stage.xml; set for this
+    call only): the same pixels (the image is drawn from the buffer's corner
+    either way), less to clear and resolve per frame."""
+    vis = model.vis.global_
+    with _RENDERER_LOCK:  # microscopes on one model may be made on two threads (the recorder's)
+        saved = vis.offwidth, vis.offheight
+        vis.offwidth, vis.offheight = width_px, height_px
+        try:
+            return mujoco.Renderer(model, height_px, width_px)
+        finally:
+            vis.offwidth, vis.offheight = saved
+
+
+_RENDERER_LOCK = threading.Lock()
+
+
 class Microscope:
     """One offscreen renderer on a model's "microscope" camera, with the
     reference image at the home pose (rendered once, lazily).
@@ -529,11 +705,13 @@ class Microscope:
         self._reference_rng = np.random.default_rng(ref_seed)
         self._frame_rng = np.random.default_rng(frame_seed_)
         _check_gl_backend()
-        self._renderer: mujoco.Renderer | None = mujoco.Renderer(model, height_px, width_px)
+        self._renderer: mujoco.Renderer | None = _renderer(model, height_px, width_px)
         self._option = mujoco.MjvOption()
         self._option.sitegroup[:] = 0
         self._reference: np.ndarray | None = None
         self._reference_image: np.ndarray | None = None
+        self._outside: np.ndarray | None = None
+        """Mask of the pixels outside the roi (``_view``)."""
 
     def render_ideal(self, data: mujoco.MjData) -> np.ndarray:
         """MuJoCo's RGB rendering (height_px, width_px, 3) uint8 of ``data``: the ideal image."""
@@ -543,7 +721,8 @@ class Microscope:
         r.update_scene(data, camera=self.camera_name, scene_option=self._option)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        return r.render().copy()
+        drop_hidden(r.scene, r.width / r.height)
+        return r.render()  # a new array each call
 
     def texture_factor(self, data: mujoco.MjData) -> np.ndarray | None:
         """Brightness factor of each pixel from the core's stain (None without
@@ -597,7 +776,13 @@ class Microscope:
         return self._reference
 
     def _view(self, image: np.ndarray) -> np.ndarray:
-        return image if self.roi is None else mask_outside(image, self.camera, self.roi)
+        """``image`` as measured: ``mask_outside`` the roi (its mask made once per image size)."""
+        if self.roi is None:
+            return image
+        shape = image.shape[:2]
+        if self._outside is None or self._outside.shape != shape:
+            self._outside = _outside(shape, self.camera, self.roi)
+        return _whiten(image, self._outside)
 
     def measure_image(self, image: np.ndarray, reference_pose: Pose = Pose(0.0, 0.0, 0.0)) -> ImagePose:
         """Stage pose from an image, against the home reference image, with the
