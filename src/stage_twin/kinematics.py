@@ -84,12 +84,15 @@ MODEL_NAMES = ("paper", "physical")
 def tip_map(pose: Pose, g: StageGeometry = GEOMETRY) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 5 as v_O = A u + b thetadot: returns (A [2x2], b [2]) [m/rad]
     (shapes (2, 2, ...) and (2, ...) for a batch)."""
+    cc, sc, b0, b1 = _tip_terms(pose, g)
+    return np.array([[cc, -sc], [sc, cc]]), np.array([b0, b1])
+
+
+def _tip_terms(pose: Pose, g: StageGeometry):
+    """The entries of Eq. 5 (``tip_map``): C^2, S C and b = (Y_O - X_O T, X_O + Y_O T)."""
     c, s, t = np.cos(pose.theta), np.sin(pose.theta), np.tan(pose.theta)
     big_x, big_y = pose.x - g.d_x, g.d_y - pose.y
-    cc, sc = c * c, s * c
-    a = np.array([[cc, -sc], [sc, cc]])
-    b = np.array([big_y - big_x * t, big_x + big_y * t])
-    return a, b
+    return c * c, s * c, big_y - big_x * t, big_x + big_y * t
 
 
 class PassiveModel(Protocol):
@@ -183,14 +186,8 @@ def pose_rate(
     u1, u2 = u[0], u[1]
     gains = model.theta_gains(pose, alpha)
     thetadot = gains[0] * u1 + gains[1] * u2
-    a, b = tip_map(pose, g)
-    return np.array(
-        [
-            a[0, 0] * u1 + a[0, 1] * u2 + b[0] * thetadot,
-            a[1, 0] * u1 + a[1, 1] * u2 + b[1] * thetadot,
-            thetadot,
-        ]
-    )
+    cc, sc, b0, b1 = _tip_terms(pose, g)  # A = [[cc, -sc], [sc, cc]], b (Eq. 5)
+    return np.array([cc * u1 + -sc * u2 + b0 * thetadot, sc * u1 + cc * u2 + b1 * thetadot, thetadot])
 
 
 def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> np.ndarray:
