@@ -193,12 +193,9 @@ def pose_rate(
 def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> np.ndarray:
     """F (3x2): [xdot_O, ydot_O, thetadot] = F u, i.e. [[A + b G_theta], [G_theta]]
     with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m]."""
-    gains = model.theta_gains(pose)
-    a, b = tip_map(pose, g)
-    f = np.empty((3, 2))
-    f[:2] = a + b[:, None] * gains  # A + b G_theta (outer product)
-    f[2] = gains
-    return f
+    g0, g1 = model.theta_gains(pose).tolist()
+    cc, sc, b0, b1 = _tip_terms(pose, g)  # A = [[cc, -sc], [sc, cc]], b (Eq. 5)
+    return np.array([[cc + b0 * g0, -sc + b0 * g1], [sc + b1 * g0, cc + b1 * g1], [g0, g1]])
 
 
 def _rk4_step(f, p: np.ndarray, h) -> np.ndarray:
