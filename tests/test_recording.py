@@ -253,21 +253,26 @@ class _Boom(RerunRecorder):
             raise RuntimeError("sensor cable pulled")
 
 
-def test_exception_midway_closes_the_file_and_logs_it(tmp_path):
-    path = tmp_path / "boom.rrd"
+def _run_until_boom(path, microscope_every):
+    """A 3 s move whose recorder raises at tick 40 (``_Boom``): the recording read
+    back, and whether the recorder was closed."""
     config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
     with (
         pytest.raises(RuntimeError, match="cable"),
-        _Boom(path, microscope_every=0, flush_every=1000) as rec,
+        _Boom(path, microscope_every=microscope_every, flush_every=1000) as rec,
     ):
         run_move(config, recorder=rec)
-    temporal, _static, _ = read_rrd(path)
+    return (*read_rrd(path)[:2], rec._closed)
+
+
+def test_exception_midway_closes_the_file_and_logs_it(tmp_path):
+    temporal, _static, closed = _run_until_boom(tmp_path / "boom.rrd", microscope_every=0)
     ticks, x = series(temporal, "/state/x_um")  # buffered scalars were flushed on close
     assert len(x) == 40 and ticks[-1] == 39
     assert temporal["/scene/tips"]["tick"] == list(range(0, 40, 5))  # and so was the scene
     logs = texts(temporal)
     assert any(lv == "ERROR" and "sensor cable pulled" in tx for lv, tx in logs)
-    assert rec._closed
+    assert closed
 
 
 def _values(a):
@@ -462,14 +467,7 @@ def test_a_microscope_that_fails_is_disabled_once(tmp_path, monkeypatch, thread)
 def test_exception_midway_keeps_the_frames_taken(tmp_path):
     """A run that raises with the microscope's thread at work: the file is
     complete, with every frame taken before the exception, in order."""
-    path = tmp_path / "boom_frames.rrd"
-    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
-    with (
-        pytest.raises(RuntimeError, match="cable"),
-        _Boom(path, microscope_every=3, flush_every=1000) as rec,
-    ):
-        run_move(config, recorder=rec)
-    temporal, _static, _ = read_rrd(path)
+    temporal, _static, _ = _run_until_boom(tmp_path / "boom_frames.rrd", microscope_every=3)
     assert temporal["/microscope/image"]["tick"] == list(range(0, 40, 3))
     assert temporal["/microscope/sample"]["tick"] == list(range(0, 40, 3))
     assert any(lv == "ERROR" and "sensor cable pulled" in tx for lv, tx in texts(temporal))
