@@ -471,3 +471,32 @@ def test_exception_midway_keeps_the_frames_taken(tmp_path):
     assert temporal["/microscope/image"]["tick"] == list(range(0, 40, 3))
     assert temporal["/microscope/sample"]["tick"] == list(range(0, 40, 3))
     assert any(lv == "ERROR" and "sensor cable pulled" in tx for lv, tx in texts(temporal))
+
+
+def test_an_interrupt_while_a_scene_row_is_built_leaves_the_recording_whole(tmp_path, monkeypatch):
+    """Ctrl-C lands anywhere in a tick. Landing while the scene's row is built
+    (here: reading the hinges at the 9th scene tick, tick 40) must leave the
+    buffers whole: the file closes with the eight earlier scene rows and
+    every scalar row up to the tick, and the KeyboardInterrupt goes on (the
+    CLI turns it into exit 130), not an error of the half-added row."""
+    from stage_twin.plant.twin import Twin
+
+    real, calls = Twin.hinge_points, []
+
+    class Interrupted:
+        def __array__(self, *args, **kwargs):
+            raise KeyboardInterrupt
+
+    def hinge_points(self):
+        calls.append(1)
+        return Interrupted() if len(calls) == 9 else real(self)
+
+    monkeypatch.setattr(Twin, "hinge_points", hinge_points)
+    path = tmp_path / "ctrl_c.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
+    with pytest.raises(KeyboardInterrupt), RerunRecorder(path, microscope_every=0, flush_every=1000) as rec:
+        run_move(config, recorder=rec)
+    temporal, _static, _ = read_rrd(path)
+    assert temporal["/scene/tips"]["tick"] == list(range(0, 40, 5))
+    ticks, _x = series(temporal, "/state/x_um")
+    assert list(ticks) == list(range(41))

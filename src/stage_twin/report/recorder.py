@@ -766,8 +766,8 @@ class _Frames:
         self._encode = encode
         self._scope: Any = None
         self._done: collections.deque[_Frame] = collections.deque()
-        self._busy = 0
-        """Frames submitted and not finished."""
+        self._working = False
+        """Whether the thread is taking a frame (set and cleared by the thread only)."""
         self._free: list[Any] = []
         """MjData to copy the next states into."""
         self._used: collections.deque[Any] = collections.deque()
@@ -787,19 +787,24 @@ class _Frames:
         import mujoco
 
         with self._cv:
-            while self._busy >= self.DEPTH and self._thread.is_alive():
+            while self._busy() >= self.DEPTH and self._thread.is_alive():
                 self._cv.wait(0.5)
             copy = self._free.pop() if self._free else mujoco.MjData(self._model)
             mujoco.mj_copyData(copy, self._model, data)
             self._used.append(copy)
-            self._busy += 1
+            # The one step that hands the frame over: a Ctrl-C before it leaves no frame
+            # counted that the thread will never take (collect would wait for it).
             self._tasks.append((tick, time, pose, copy, rng, reference))
             self._cv.notify_all()
+
+    def _busy(self) -> int:
+        """Frames submitted and not finished (with ``_cv`` held)."""
+        return len(self._tasks) + self._working
 
     def collect(self, wait: bool) -> list[_Frame]:
         """The frames finished since the last call, in order (``wait``: all submitted)."""
         with self._cv:
-            while wait and self._busy and self._thread is not None and self._thread.is_alive():
+            while wait and self._busy() and self._thread is not None and self._thread.is_alive():
                 self._cv.wait(0.5)
             out = list(self._done)
             self._done.clear()
@@ -843,18 +848,19 @@ class _Frames:
                     if not self._tasks:
                         return
                     task = self._tasks.popleft()
+                    self._working = True
                 try:
                     frame = self._take(task)
                 except BaseException as exc:  # whatever it was, the frame failed
                     frame = _Frame(task[0], task[1], task[2], error=exc)
                 with self._cv:
                     self._done.append(frame)
-                    self._busy -= 1
+                    self._working = False
                     self._cv.notify_all()
         finally:
             if self._scope is not None:
                 self._scope.close()
                 self._scope = None
             with self._cv:
-                self._busy = 0
+                self._working = False
                 self._cv.notify_all()

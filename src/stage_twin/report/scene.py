@@ -171,35 +171,33 @@ class SceneColumns:
         self._clear()
 
     def _clear(self) -> None:
-        self.ticks: list[int] = []
-        self.times: list[float] = []
-        self._rows: list[tuple[float, ...]] = []
+        self._entries: list[tuple[int, float, tuple[float, ...]]] = []
+        """(tick, time, row) of each scene tick added: one append each, so that an
+        interrupt (Ctrl-C) inside ``add`` leaves no half-added scene tick."""
 
     def add(self, tick: int, t: float, pose: Pose, sample: dict[str, float], hinges: np.ndarray) -> None:
         """The scene at control tick ``tick``, simulated time ``t`` [s]."""
         pts = points_of_pose(pose, self.g)
-        self.ticks.append(tick)
-        self.times.append(t)
-        self._rows.append(
-            (
-                *np.concatenate([pts[k] for k in _POINT_KEYS]).tolist(),
-                float(pts["r"]),
-                pose.theta,
-                sample["x_q"],
-                sample["y_p"],
-                *np.asarray(hinges, np.float64).ravel().tolist(),
-            )
+        row = (
+            *np.concatenate([pts[k] for k in _POINT_KEYS]).tolist(),
+            float(pts["r"]),
+            pose.theta,
+            sample["x_q"],
+            sample["y_p"],
+            *np.asarray(hinges, np.float64).ravel().tolist(),
         )
+        self._entries.append((tick, t, row))
 
     def send(self, stream: Any) -> None:
         """Send the rows added since the last ``send`` as columns, one call per entity."""
         import rerun as rr
 
-        if not self.ticks:
+        if not self._entries:
             return
-        n = len(self.ticks)
-        rows = np.array(self._rows, np.float64)
-        idx = time_columns(self.ticks, self.times)
+        n = len(self._entries)
+        ticks, times, row_list = zip(*self._entries)
+        rows = np.array(row_list, np.float64)
+        idx = time_columns(list(ticks), list(times))
         z = DRAW_Z * MM
         at = lambda k: (rows[:, _ROW[k]], rows[:, _ROW[k] + 1])  # a point's x, y [m]
         zeros = np.zeros(n)
