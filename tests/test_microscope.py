@@ -301,3 +301,36 @@ def test_mujoco_imported_first_without_a_display_is_a_python_error():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-500:]
     assert "refused: MuJoCo chose GLFW" in out.stdout
+
+
+def test_a_frame_of_the_scene_state_is_the_frame_of_the_data():
+    """What a recording hands its microscope process (``scene_state``, a few arrays
+    of the stepped MjData, read back by ``scene_data``) renders and measures as the
+    MjData itself: mid-move (the poses a step leaves, before its last integration),
+    with the cable's tendons in the model and the stain texture on, which reads the
+    core's pose; cameras and lights included (without them the image differs)."""
+    from stage_twin.params import CableParams, MicroscopeParams, TwinParams
+    from stage_twin.sensing.microscope import SCENE_FIELDS, scene_data, scene_state
+
+    twin = Twin(TwinParams(cable=CableParams.typical(), microscope=MicroscopeParams.typical()))
+    m = twin.model
+    assert m.ntendon > 0
+    rng = np.random.default_rng(7)
+    with Microscope(m, params=twin.params.microscope) as scope:
+        out = None
+        for _ in range(4):
+            for _ in range(40):
+                twin.step(tuple(rng.uniform(-40e-6, 40e-6, 2)))
+            state = scene_state(twin.data)
+            assert sum(a.nbytes for a in state) < 10_000
+            out = scene_data(m, state, out)
+            seed = int(rng.integers(1 << 30))
+            a = scope.render(twin.data, np.random.default_rng(seed))
+            b = scope.render(out, np.random.default_rng(seed))
+            np.testing.assert_array_equal(a, b)
+            assert scope.measure_image(a) == scope.measure_image(b)
+        partial = mujoco.MjData(m)  # the geoms' poses alone are not enough
+        for name, values in zip(SCENE_FIELDS, state):
+            if name.startswith("geom_"):
+                getattr(partial, name)[...] = values
+        assert not np.array_equal(scope.render_ideal(partial), scope.render_ideal(twin.data))

@@ -247,19 +247,25 @@ def test_failed_run_is_still_complete(tmp_path):
 
 
 class _Boom(RerunRecorder):
+    error: type[BaseException] = RuntimeError
+
     def tick(self, sample, plant):
         super().tick(sample, plant)
         if self._tick == 40:
-            raise RuntimeError("sensor cable pulled")
+            raise self.error("sensor cable pulled")
 
 
-def _run_until_boom(path, microscope_every):
-    """A 3 s move whose recorder raises at tick 40 (``_Boom``): the recording read
-    back, and whether the recorder was closed."""
+class _CtrlC(_Boom):
+    error = KeyboardInterrupt
+
+
+def _run_until_boom(path, microscope_every, recorder=_Boom):
+    """A 3 s move whose recorder raises at tick 40 (``_Boom``, or ``_CtrlC``): the
+    recording read back, and whether the recorder was closed."""
     config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
     with (
-        pytest.raises(RuntimeError, match="cable"),
-        _Boom(path, microscope_every=microscope_every, flush_every=1000) as rec,
+        pytest.raises(recorder.error, match="cable"),
+        recorder(path, microscope_every=microscope_every, flush_every=1000) as rec,
     ):
         run_move(config, recorder=rec)
     return (*read_rrd(path)[:2], rec._closed)
@@ -399,13 +405,14 @@ def _content(path):
     return repr(sorted(out.items()))  # repr: NaN equals NaN
 
 
-def test_microscope_thread_records_what_the_synchronous_recorder_does(tmp_path):
-    """Frames rendered, measured and encoded on the microscope's thread (the
-    default) give the recording of taking each at its tick, entity by entity:
-    the images (JPEG bytes), marks, measured poses in order at their ticks, with
-    shot noise, texture and a roi, the final frame's image pose too; the thread
-    is gone after close."""
+def test_microscope_process_records_what_the_synchronous_recorder_does(tmp_path):
+    """Frames rendered, measured and encoded in the microscope's process (the
+    default) give the recording of taking each at its tick in this process, entity
+    by entity: the images (JPEG bytes), marks, measured poses at their ticks, with
+    shot noise, texture and a roi, the final frame's image pose too. The process
+    outlives the recording, idle, and the next recording takes it."""
     from stage_twin.params import MicroscopeParams, TwinParams
+    from stage_twin.report import frames
 
     config = MoveConfig(
         target=Pose.from_user(-60, 40, 3),
@@ -413,36 +420,38 @@ def test_microscope_thread_records_what_the_synchronous_recorder_does(tmp_path):
         max_time=2.0,
         twin=TwinParams(microscope=MicroscopeParams.typical()),
     )
-    content, poses = [], []
-    for thread in (True, False):
-        path = tmp_path / f"thread_{thread}.rrd"
+    content, poses, children = [], [], []
+    for background in (True, False, True):
+        path = tmp_path / f"background_{background}.rrd"
         rec = RerunRecorder(
             path,
             microscope_every=3,
             flush_every=23,
             microscope_roi=1.0e-3,
-            microscope_thread=thread,
-            name="thread",
+            microscope_background=background,
+            name="frames",
         )
         with rec:
             run_move(config, seed=5, recorder=rec)
-        assert rec._frames is not None and (rec._frames._thread is not None) == thread
-        assert rec._frames._thread is None or not rec._frames._thread.is_alive()
+        assert rec._frames is not None and rec._frames.background == background
+        if background:
+            children.append(frames._idle[-1])
+            assert children[-1].alive() and rec._frames._child is None
         content.append(_content(path))
         poses.append(rec.final_image_pose)
-    assert content[0] == content[1]
-    assert repr(poses[0]) == repr(poses[1]) and poses[0] is not None
-    temporal, _, _ = read_rrd(tmp_path / "thread_True.rrd")
+    assert content[0] == content[1] == content[2]
+    assert repr(poses[0]) == repr(poses[1]) == repr(poses[2]) and poses[0] is not None
+    assert children[0] is children[1]
+    temporal, _, _ = read_rrd(tmp_path / "background_True.rrd")
     assert len(temporal["/microscope/x_um"]["tick"]) > 10  # valid frames (the roi's marks in view)
     ticks = temporal["/microscope/image"]["tick"]
     assert ticks == sorted(ticks) and len(ticks) == len(range(0, 201, 3)) + 1  # and the final frame
     assert len(set(map(bytes, (b[0] for b in temporal["/microscope/image"]["EncodedImage:blob"])))) > 10
 
 
-@pytest.mark.parametrize("thread", [True, False])
-def test_a_microscope_that_fails_is_disabled_once(tmp_path, monkeypatch, thread):
+def test_a_microscope_that_fails_is_disabled_once(tmp_path, monkeypatch):
     """No GL (the renderer raises): one WARN at the first frame's tick, no images,
-    the run recorded to the end, on the thread as without it."""
+    the run recorded to the end."""
     from stage_twin.sensing import microscope
 
     def broken(*args, **kwargs):
@@ -451,7 +460,7 @@ def test_a_microscope_that_fails_is_disabled_once(tmp_path, monkeypatch, thread)
     monkeypatch.setattr(microscope, "Microscope", broken)
     path = tmp_path / "nogl.rrd"
     config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.5, hold_time=0.2)
-    with RerunRecorder(path, microscope_every=4, microscope_thread=thread) as rec:
+    with RerunRecorder(path, microscope_every=4, microscope_background=False) as rec:
         result = run_move(config, recorder=rec)
     assert rec.final_image_pose is None
     temporal, _, _ = read_rrd(path)
@@ -464,13 +473,101 @@ def test_a_microscope_that_fails_is_disabled_once(tmp_path, monkeypatch, thread)
     assert len(x) == len(result.samples["t"])
 
 
+def test_a_microscope_process_without_gl_is_disabled_once(tmp_path, monkeypatch):
+    """The microscope's process cannot render (here: a MUJOCO_GL MuJoCo refuses): one
+    WARN with MuJoCo's reason at the first frame's tick, no images, the run
+    recorded to the end."""
+    from stage_twin.report import frames
+
+    frames._end_idle()  # a new process, with this environment
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    path = tmp_path / "nogl.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.5, hold_time=0.2)
+    with RerunRecorder(path, microscope_every=4) as rec:
+        result = run_move(config, recorder=rec)
+    frames._end_idle()
+    assert rec.final_image_pose is None
+    temporal, _, _ = read_rrd(path)
+    assert "/microscope/image" not in temporal
+    warnings = [tx for lv, tx in texts(temporal) if "microscope disabled" in tx]
+    assert len(warnings) == 1 and "MUJOCO_GL" in warnings[0], warnings
+    log = temporal["/run/log"]
+    assert log["tick"][[tx[0] for tx in log["TextLog:text"]].index(warnings[0])] == 0
+    _, x = series(temporal, "/state/x_um")
+    assert len(x) == len(result.samples["t"])
+
+
+class _KillsTheMicroscope(RerunRecorder):
+    def tick(self, sample, plant):
+        super().tick(sample, plant)
+        if self._tick == 30:
+            self._log_frames(wait=True)  # the frames of ticks 0, 4, ..., 28 are back
+            self._frames._child.proc.kill()
+
+
+def test_a_microscope_process_that_dies_midway_is_disabled_once(tmp_path):
+    """The microscope's process is killed at tick 30: the frames it had finished are
+    logged, one WARN says the process ended, the run is recorded to the end."""
+    path = tmp_path / "killed.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=1.0, hold_time=0.2)
+    with _KillsTheMicroscope(path, microscope_every=4, flush_every=1000) as rec:
+        result = run_move(config, recorder=rec)
+    temporal, _, _ = read_rrd(path)
+    assert temporal["/microscope/image"]["tick"] == list(range(0, 30, 4))
+    warnings = [tx for lv, tx in texts(temporal) if "microscope disabled" in tx]
+    assert len(warnings) == 1 and "microscope process ended" in warnings[0], warnings
+    _, x = series(temporal, "/state/x_um")
+    assert len(x) == len(result.samples["t"])
+
+
 def test_exception_midway_keeps_the_frames_taken(tmp_path):
-    """A run that raises with the microscope's thread at work: the file is
+    """A run that raises with the microscope's process at work: the file is
     complete, with every frame taken before the exception, in order."""
     temporal, _static, _ = _run_until_boom(tmp_path / "boom_frames.rrd", microscope_every=3)
     assert temporal["/microscope/image"]["tick"] == list(range(0, 40, 3))
     assert temporal["/microscope/sample"]["tick"] == list(range(0, 40, 3))
     assert any(lv == "ERROR" and "sensor cable pulled" in tx for lv, tx in texts(temporal))
+
+
+def test_ctrl_c_keeps_every_frame_handed_to_the_microscope_process(tmp_path):
+    """Ctrl-C at tick 40, the microscope's process still at work on the latest frames
+    (it ignores the SIGINT a terminal sends it too): closing the recording waits for
+    them, so every frame taken is in the file, and the process is idle again."""
+    from stage_twin.report import frames
+
+    temporal, _static, _ = _run_until_boom(tmp_path / "ctrl_c_frames.rrd", 3, recorder=_CtrlC)
+    assert temporal["/microscope/image"]["tick"] == list(range(0, 40, 3))
+    assert temporal["/microscope/sample"]["tick"] == list(range(0, 40, 3))
+    assert frames._idle and frames._idle[-1].alive()
+
+
+@pytest.mark.slow
+def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process(tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the whole process group, the microscope's process
+    included) during ``move --save``: exit 130 with one line, the file readable with
+    every frame up to the last tick recorded, and no microscope process left over."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "sigint.rrd"
+    cmd = [sys.executable, "-m", "stage_twin", "move", "--target", "100", "100", "10"]
+    cmd += ["--max-time", "100", "--save", str(path)]
+    proc = subprocess.Popen(
+        cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    time.sleep(4.0)  # past the start (~1.5 s), well before the 100 s move ends
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err == "stage-twin: interrupted\n" and out == ""
+    temporal, _static, _ = read_rrd(path)
+    ticks, _x = series(temporal, "/state/x_um")
+    assert len(ticks) > 100
+    assert temporal["/microscope/image"]["tick"] == list(range(0, ticks[-1] + 1, 10))
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # the group is gone: the microscope's process ended too
 
 
 def test_an_interrupt_while_a_scene_row_is_built_leaves_the_recording_whole(tmp_path, monkeypatch):

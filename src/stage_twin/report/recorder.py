@@ -40,12 +40,13 @@ z up; ``report.scene``)::
 Cost: per tick, ``tick`` copies the sample into a row of a buffer; every
 ``flush_every`` ticks the rows go out as columns, one ``send_columns`` per
 entity (the scene with them, its labels, colours and sizes logged once, static).
-The microscope's frames are rendered, measured and JPEG-encoded on a thread of
-their own (``microscope_thread``), overlapping the physics on another core; the
-main thread copies the state at the frame's tick and logs the frames in order.
+The microscope's frames are rendered, measured and JPEG-encoded in a process of
+their own (``microscope_background``; ``report.frames``), overlapping the physics
+on another core; the main thread copies the scene's state at the frame's tick and
+logs the finished frames, stamped at their ticks.
 
-Robustness: ``finish`` always flushes and closes the stream (each flush and
-``close`` first wait for the frames taken so far and log them). Used as a
+Robustness: ``finish`` always flushes and closes the stream (``close`` first
+waits for every frame taken and logs it). Used as a
 context manager, ``__exit__`` also closes it, and if the block raised, logs
 the exception to ``run/log`` at ERROR level first: a run that dies midway
 still leaves a complete, readable file. ``close`` is idempotent.
@@ -53,19 +54,15 @@ still leaves a complete, readable file. ``close`` is idempotent.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import errno
-import io
 import ipaddress
 import logging
 import operator
 import socket
-import threading
 import traceback
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -77,6 +74,7 @@ from ..loop import SAMPLE_FIELDS
 from ..params import ParameterError
 from ..units import PER_M_NM, PER_M_UM
 from .blueprint import SHOWN, default_blueprint, signal_path
+from .frames import Frames, ScopeSpec
 from .scene import ScalarColumns, SceneColumns, log_static_scene, time_columns
 
 __all__ = [
@@ -218,14 +216,13 @@ class RerunRecorder:
         are buffered and sent as columns every N ticks (and by ``close``; a
         run that stops or raises loses nothing); the images and the text
         log are logged as they come.
-    microscope_thread: render, measure and encode the microscope's frames on
-        a thread of their own (default), which overlaps them with the physics
-        (MuJoCo's stepping and rendering release the GIL); the main thread
-        copies the state at the frame's tick and logs the finished frames in
-        order at later ticks, and waits for them at each flush, at the end of
-        a move and on close (so what a flush sends is what the synchronous
-        recorder would have sent by then). False: each frame at its tick. The
-        recording is the same either way.
+    microscope_background: render, measure and encode the microscope's frames
+        in a process of their own (default; ``report.frames``), which overlaps
+        them with the physics; the main thread copies the scene's state at the
+        frame's tick and logs the finished frames at later ticks, stamped at
+        their own, and waits for them at the end of a move and on close.
+        False: each frame at its tick, in this process. The recording is the
+        same either way.
     """
 
     def __init__(
@@ -245,7 +242,7 @@ class RerunRecorder:
         jpeg_quality: int = 90,
         scene_every: int = 5,
         flush_every: int = 200,
-        microscope_thread: bool = True,
+        microscope_background: bool = True,
     ):
         import rerun as rr
 
@@ -297,8 +294,8 @@ class RerunRecorder:
         self._tick = 0
         self._phase: int | None = None
         self._phases: dict[int, str] = {}
-        self.microscope_thread = bool(microscope_thread)
-        self._frames: _Frames | None = None
+        self.microscope_background = bool(microscope_background)
+        self._frames: Frames | None = None
         """The microscope's frames being taken (created at the first frame)."""
         self._plant: Any = None
         self._config: Any = None
@@ -346,12 +343,12 @@ class RerunRecorder:
         self.close()
 
     def close(self) -> None:
-        """Flush and close the stream (idempotent); also stops the microscope's
-        thread (after its frames, which the flush logs) and closes its renderer."""
+        """Flush and close the stream (idempotent), after logging every frame taken;
+        the microscope's process goes back to the idle ones."""
         if self._closed:
             return
         try:
-            self._flush()
+            self._flush(wait_frames=True)
         finally:
             self._closed = True
         try:
@@ -522,13 +519,14 @@ class RerunRecorder:
         rows[: self._n], ticks[: self._n] = self._rows[: self._n], self._ticks[: self._n]
         self._rows, self._ticks = rows, ticks
 
-    def _flush(self) -> None:
+    def _flush(self, wait_frames: bool = False) -> None:
         """Send what is buffered as columns, one ``send_columns`` per entity: the
-        per-tick scalars, the scene rows and the microscope's measurements."""
+        per-tick scalars, the scene rows and the microscope's measurements (of the
+        frames finished by now; ``wait_frames``: of every frame taken)."""
         if self._closed:
             return
         if self._frames is not None:
-            self._log_frames(wait=True)  # the frames taken so far, in this flush
+            self._log_frames(wait=wait_frames)
         if self._n:
             self._flush_scalars()
         if self._scene_rows is not None:
@@ -650,22 +648,17 @@ class RerunRecorder:
         ``pose``; ``rng``: its shot noise, default the microscope's stream); log
         the frames finished so far. ``wait``: wait for this one too and return
         its ImagePose (None if the microscope failed)."""
-        from ..sensing.microscope import Microscope
-
         model, data = self._plant.render_target()
         if self._frames is None:
-            params, seed, px, roi = (
+            spec = ScopeSpec(
+                model,
+                self.microscope_px,
                 self._config.twin.microscope,
                 self._seed,
-                self.microscope_px,
                 self.microscope_roi,
+                self.jpeg_quality,
             )
-            self._frames = _Frames(
-                model,
-                lambda: Microscope(model, px, params=params, seed=seed, roi=roi),
-                self._image,
-                background=self.microscope_thread,
-            )
+            self._frames = Frames(spec, background=self.microscope_background)
         i, t = self._now
         self._frames.submit(i, t, pose, data, rng, self.microscope_reference)
         return self._log_frames(wait)
@@ -700,7 +693,12 @@ class RerunRecorder:
                     static=True,
                 )
             self._stamp(at)
-            self.stream.log("microscope/image", frame.image)
+            image: Any
+            if isinstance(frame.image, bytes):
+                image = rr.EncodedImage(contents=frame.image, media_type="image/jpeg")
+            else:
+                image = rr.Image(frame.image)
+            self.stream.log("microscope/image", image)
             i, t = at
             self._mic_sample.append((i, t, frame.sample_px))
             meas = frame.meas
@@ -712,155 +710,3 @@ class RerunRecorder:
                 truth = frame.pose.to_user()
                 self._mic_pose.append((i, t, *m, *(v - tv for v, tv in zip(m, truth))))
         return meas
-
-    def _image(self, img: np.ndarray) -> Any:
-        """The frame as logged: a JPEG of ``jpeg_quality`` (encoded by PIL with
-        the settings ``rr.Image.compress`` uses, the same bytes without its
-        round trip through Arrow), or the raw image with ``jpeg_quality`` 0."""
-        import rerun as rr
-
-        if not self.jpeg_quality:
-            return rr.Image(img)
-        from PIL import Image
-
-        out = io.BytesIO()
-        Image.fromarray(np.ascontiguousarray(img)).save(out, format="JPEG", quality=self.jpeg_quality)
-        return rr.EncodedImage(contents=out.getvalue(), media_type="image/jpeg")
-
-
-class _Frame(NamedTuple):
-    """A microscope frame: taken at control tick ``tick``, sim time ``time``, of the
-    state with true pose ``pose``; measured (``meas``, the ImagePose), encoded
-    for the log (``image``), the sample point's pixel; or the ``error`` it raised."""
-
-    tick: int
-    time: float
-    pose: Pose
-    meas: Any = None
-    image: Any = None
-    sample_px: Any = None
-    error: BaseException | None = None
-
-
-class _Frames:
-    """The microscope's frames, taken in order: each is rendered, measured and
-    encoded, on a thread of its own (``background``) or at once.
-
-    The thread owns the ``Microscope`` (made by ``make_scope`` at its first frame;
-    its GL context is current there) and takes the frames one after the other, so
-    they are those of the synchronous recorder, shot noise included. ``submit``
-    copies the state into one of a few reused MjData (mj_copyData) and waits
-    while ``DEPTH`` frames are in the works; ``collect`` hands over the finished
-    frames in order. A frame that raises becomes a frame with ``error``."""
-
-    DEPTH = 2
-    """Frames in the works at most (then ``submit`` waits for the oldest)."""
-    CLOSE_TIMEOUT = 30.0
-    """Seconds ``close`` waits for the thread to finish its frame."""
-
-    def __init__(
-        self, model: Any, make_scope: Callable[[], Any], encode: Callable[[np.ndarray], Any], background: bool
-    ):
-        self._model = model
-        self._make_scope = make_scope
-        self._encode = encode
-        self._scope: Any = None
-        self._done: collections.deque[_Frame] = collections.deque()
-        self._working = False
-        """Whether the thread is taking a frame (set and cleared by the thread only)."""
-        self._free: list[Any] = []
-        """MjData to copy the next states into."""
-        self._used: collections.deque[Any] = collections.deque()
-        """The MjData of the frames in the works and finished, in order."""
-        self._cv = threading.Condition()
-        self._tasks: collections.deque[Any] = collections.deque()
-        self._thread: threading.Thread | None = None
-        self._stop = False
-        if background:
-            self._thread = threading.Thread(target=self._run, name="stage-twin microscope", daemon=True)
-            self._thread.start()
-
-    def submit(self, tick: int, time: float, pose: Pose, data: Any, rng: Any, reference: Pose) -> None:
-        if self._thread is None:
-            self._done.append(self._take((tick, time, pose, data, rng, reference)))
-            return
-        import mujoco
-
-        with self._cv:
-            while self._busy() >= self.DEPTH and self._thread.is_alive():
-                self._cv.wait(0.5)
-            copy = self._free.pop() if self._free else mujoco.MjData(self._model)
-            mujoco.mj_copyData(copy, self._model, data)
-            self._used.append(copy)
-            # The one step that hands the frame over: a Ctrl-C before it leaves no frame
-            # counted that the thread will never take (collect would wait for it).
-            self._tasks.append((tick, time, pose, copy, rng, reference))
-            self._cv.notify_all()
-
-    def _busy(self) -> int:
-        """Frames submitted and not finished (with ``_cv`` held)."""
-        return len(self._tasks) + self._working
-
-    def collect(self, wait: bool) -> list[_Frame]:
-        """The frames finished since the last call, in order (``wait``: all submitted)."""
-        with self._cv:
-            while wait and self._busy() and self._thread is not None and self._thread.is_alive():
-                self._cv.wait(0.5)
-            out = list(self._done)
-            self._done.clear()
-            for _ in out:
-                if self._used:
-                    self._free.append(self._used.popleft())
-        return out
-
-    def close(self) -> None:
-        """Stop the thread after its frames (closing the renderer there)."""
-        if self._thread is None:
-            if self._scope is not None:
-                self._scope.close()
-                self._scope = None
-            return
-        with self._cv:
-            self._stop = True
-            self._cv.notify_all()
-        self._thread.join(self.CLOSE_TIMEOUT)
-
-    def _take(self, task: tuple[Any, ...]) -> _Frame:
-        from ..sensing.microscope import stage_point_pixel
-
-        tick, time, pose, data, rng, reference = task
-        try:
-            if self._scope is None:
-                self._scope = self._make_scope()
-            meas, img = self._scope.measure(data, rng, reference)
-            return _Frame(
-                tick, time, pose, meas, self._encode(img), stage_point_pixel(self._scope.camera, pose)
-            )
-        except Exception as exc:
-            return _Frame(tick, time, pose, error=exc)
-
-    def _run(self) -> None:
-        try:
-            while True:
-                with self._cv:
-                    while not self._tasks and not self._stop:
-                        self._cv.wait()
-                    if not self._tasks:
-                        return
-                    task = self._tasks.popleft()
-                    self._working = True
-                try:
-                    frame = self._take(task)
-                except BaseException as exc:  # whatever it was, the frame failed
-                    frame = _Frame(task[0], task[1], task[2], error=exc)
-                with self._cv:
-                    self._done.append(frame)
-                    self._working = False
-                    self._cv.notify_all()
-        finally:
-            if self._scope is not None:
-                self._scope.close()
-                self._scope = None
-            with self._cv:
-                self._working = False
-                self._cv.notify_all()

@@ -84,6 +84,8 @@ __all__ = [
     "mask_outside",
     "measure_pose",
     "measure_result",
+    "scene_data",
+    "scene_state",
     "stage_point_pixel",
 ]
 
@@ -167,6 +169,48 @@ def _id(model: mujoco.MjModel, obj, name: str) -> int:
     if i < 0:
         raise ValueError(f"model has no {obj.name[6:].lower()} named {name!r}")
     return i
+
+
+SCENE_FIELDS = (
+    "qpos",
+    "mocap_pos",
+    "mocap_quat",
+    "xpos",
+    "xmat",
+    "xquat",
+    "geom_xpos",
+    "geom_xmat",
+    "site_xpos",
+    "site_xmat",
+    "cam_xpos",
+    "cam_xmat",
+    "light_xpos",
+    "light_xdir",
+    "ten_length",
+    "ten_wrapadr",
+    "ten_wrapnum",
+    "wrap_obj",
+    "wrap_xpos",
+)
+"""The MjData arrays a frame is made from: what ``mjv_updateScene`` reads with the
+microscope's options (bodies, geoms, sites, tendons, cameras, lights; MuJoCo's
+``mjv_addGeoms``) and what ``texture_factor`` reads (the core geom's pose)."""
+
+
+def scene_state(data: mujoco.MjData) -> tuple[np.ndarray, ...]:
+    """Copies of ``data``'s ``SCENE_FIELDS``: all a frame of its state needs (a few kB)."""
+    return tuple(getattr(data, name).copy() for name in SCENE_FIELDS)
+
+
+def scene_data(
+    model: mujoco.MjModel, state: tuple[np.ndarray, ...], out: mujoco.MjData | None = None
+) -> mujoco.MjData:
+    """An MjData (``out``, or a new one) holding ``state`` (``scene_state``): it
+    renders and measures as the MjData the state was taken from."""
+    data = mujoco.MjData(model) if out is None else out
+    for name, values in zip(SCENE_FIELDS, state, strict=True):
+        getattr(data, name)[...] = values
+    return data
 
 
 def _home_data(model: mujoco.MjModel) -> mujoco.MjData:
