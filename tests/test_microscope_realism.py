@@ -217,3 +217,22 @@ def test_where_detection_breaks_the_frame_is_rejected_with_a_reason(twin, params
         meas, _ = scope.measure(twin.data)
     assert not meas.valid and reason in meas.reason
     assert all(math.isnan(v) for v in meas.to_user())
+
+
+def test_a_reseeded_microscope_is_a_new_microscope_of_that_seed(twin):
+    """``reseed`` (a recording's microscope process reuses its renderer): the reference
+    image and the frames' shot noise then follow the new seed as a new Microscope's
+    do, frame after frame."""
+    params = MicroscopeParams.typical()
+    with (
+        Microscope(twin.model, params=params, seed=1) as used,
+        Microscope(twin.model, params=params, seed=2) as new,
+    ):
+        twin.set_pose(Pose.from_user(30, -20, 2))
+        used.measure(twin.data)  # its reference and one frame of seed 1
+        used.reseed(2)
+        np.testing.assert_array_equal(used.reference_image, new.reference_image)
+        for _ in range(3):
+            a, b = used.measure(twin.data), new.measure(twin.data)
+            np.testing.assert_array_equal(a[1], b[1])
+            assert a[0] == b[0]

@@ -410,7 +410,8 @@ def test_microscope_process_records_what_the_synchronous_recorder_does(tmp_path)
     default) give the recording of taking each at its tick in this process, entity
     by entity: the images (JPEG bytes), marks, measured poses at their ticks, with
     shot noise, texture and a roi, the final frame's image pose too. The process
-    outlives the recording, idle, and the next recording takes it."""
+    outlives the recording, idle, and the next recording (another seed) takes it
+    and its Microscope, reseeded."""
     from stage_twin.params import MicroscopeParams, TwinParams
     from stage_twin.report import frames
 
@@ -421,8 +422,8 @@ def test_microscope_process_records_what_the_synchronous_recorder_does(tmp_path)
         twin=TwinParams(microscope=MicroscopeParams.typical()),
     )
     content, poses, children = [], [], []
-    for background in (True, False, True):
-        path = tmp_path / f"background_{background}.rrd"
+    for background, seed in ((True, 5), (False, 5), (True, 6), (False, 6)):
+        path = tmp_path / f"background_{background}_{seed}.rrd"
         rec = RerunRecorder(
             path,
             microscope_every=3,
@@ -432,17 +433,17 @@ def test_microscope_process_records_what_the_synchronous_recorder_does(tmp_path)
             name="frames",
         )
         with rec:
-            run_move(config, seed=5, recorder=rec)
+            run_move(config, seed=seed, recorder=rec)
         assert rec._frames is not None and rec._frames.background == background
         if background:
             children.append(frames._idle[-1])
             assert children[-1].alive() and rec._frames._child is None
         content.append(_content(path))
         poses.append(rec.final_image_pose)
-    assert content[0] == content[1] == content[2]
-    assert repr(poses[0]) == repr(poses[1]) == repr(poses[2]) and poses[0] is not None
-    assert children[0] is children[1]
-    temporal, _, _ = read_rrd(tmp_path / "background_True.rrd")
+    assert content[0] == content[1] and content[2] == content[3] and content[0] != content[2]
+    assert repr(poses[0]) == repr(poses[1]) and repr(poses[2]) == repr(poses[3]) and poses[0] is not None
+    assert children[0] is children[1]  # whose Microscope the second recording reseeded
+    temporal, _, _ = read_rrd(tmp_path / "background_True_5.rrd")
     assert len(temporal["/microscope/x_um"]["tick"]) > 10  # valid frames (the roi's marks in view)
     ticks = temporal["/microscope/image"]["tick"]
     assert ticks == sorted(ticks) and len(ticks) == len(range(0, 201, 3)) + 1  # and the final frame

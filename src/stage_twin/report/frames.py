@@ -51,6 +51,12 @@ class ScopeSpec(NamedTuple):
     jpeg_quality: int
     """JPEG quality of the logged image (0: the raw image)."""
 
+    def camera(self) -> tuple[Any, int, Any, float | None]:
+        """The microscope but its seed: a child whose last recording had the same
+        (pickled) reseeds its Microscope instead of making a new one
+        (``Microscope.reseed``: no new GL context, ~150 ms)."""
+        return self.model, self.height_px, self.params, self.roi
+
 
 class Frame(NamedTuple):
     """A microscope frame: taken at control tick ``tick``, sim time ``time``, of the
@@ -81,27 +87,36 @@ def encode_image(img: np.ndarray, quality: int) -> bytes | np.ndarray:
 
 
 class _Taker:
-    """Takes frames of one ``ScopeSpec`` in order (its Microscope made at the first);
-    ``spec`` may come pickled (the child: unpickling the model needs MuJoCo, whose
-    failure is then the frames' error)."""
+    """Takes frames of one recording in order (its Microscope made at the first, or
+    ``reuse``d: a Microscope of the same ``ScopeSpec.camera``, reseeded).
 
-    def __init__(self, spec: ScopeSpec | bytes):
-        self._spec: Any = spec
+    In the child the camera comes pickled (``ScopeSpec.camera``): unpickling the model
+    needs MuJoCo, whose failure is then the frames' error."""
+
+    def __init__(self, camera: bytes | tuple, seed: Any, jpeg_quality: int, reuse: _Taker | None = None):
+        self.camera, self.seed, self.jpeg_quality = camera, seed, jpeg_quality
         self._scope: Any = None
         self._data: Any = None
+        self._model: Any = None
+        if reuse is not None and reuse.camera == camera and reuse._scope is not None:
+            self._scope, self._model, self._data = reuse._scope, reuse._model, reuse._data
+            reuse._scope = None
+            self._scope.reseed(seed)
+        elif reuse is not None:
+            reuse.close()
 
     def take(self, tick: int, time: float, pose: Pose, state: Any, rng: Any, reference: Pose) -> Frame:
         try:
             from ..sensing.microscope import Microscope, scene_data, stage_point_pixel
 
-            if isinstance(self._spec, bytes):
-                self._spec = pickle.loads(self._spec)
-            s = self._spec
             if self._scope is None:
-                self._scope = Microscope(s.model, s.height_px, params=s.params, seed=s.seed, roi=s.roi)
-            self._data = scene_data(s.model, state, self._data)
+                camera = pickle.loads(self.camera) if isinstance(self.camera, bytes) else self.camera
+                model, px, params, roi = camera
+                self._scope = Microscope(model, px, params=params, seed=self.seed, roi=roi)
+                self._model = model
+            self._data = scene_data(self._model, state, self._data)
             meas, img = self._scope.measure(self._data, rng, reference)
-            image = encode_image(img, s.jpeg_quality)
+            image = encode_image(img, self.jpeg_quality)
             return Frame(tick, time, pose, meas, image, stage_point_pixel(self._scope.camera, pose))
         except Exception as exc:
             return Frame(tick, time, pose, error=exc)
@@ -114,7 +129,8 @@ class _Taker:
 
 # -- the child process ------------------------------------------------------------------
 def _serve(conn: Connection) -> None:
-    """The child's loop: ("open", spec), ("frame", task...) -> a Frame, ("close",)."""
+    """The child's loop: ("open", camera, seed, jpeg_quality) starts a recording,
+    ("frame", task...) -> a Frame, ("exit",) ends."""
     taker: _Taker | None = None
     try:
         while True:
@@ -131,13 +147,8 @@ def _serve(conn: Connection) -> None:
                     error = RuntimeError(f"{type(frame.error).__name__}: {frame.error}")
                     conn.send(frame._replace(error=error))
             elif msg[0] == "open":
-                if taker is not None:
-                    taker.close()
-                taker = _Taker(msg[1])
-            elif msg[0] == "close":
-                if taker is not None:
-                    taker.close()
-                    taker = None
+                _, camera, seed, quality = msg
+                taker = _Taker(camera, seed, quality, reuse=taker)
             else:  # "exit"
                 return
     finally:
@@ -157,8 +168,6 @@ def main(argv: list[str]) -> int:
 # -- the parent's side ------------------------------------------------------------------
 class _Child:
     """A frame-taking child process and its end of a socket pair."""
-
-    START_TIMEOUT = 60.0
 
     def __init__(self) -> None:
         ours, theirs = socket.socketpair()
@@ -253,7 +262,9 @@ class Frames:
     def __init__(self, spec: ScopeSpec, background: bool):
         self.spec = spec
         self.background = bool(background)
-        self._taker: _Taker | None = None if self.background else _Taker(spec)
+        self._taker: _Taker | None = None
+        if not self.background:
+            self._taker = _Taker(spec.camera(), spec.seed, spec.jpeg_quality)
         self._child: _Child | None = None
         self._pending: collections.deque[tuple[int, float, Pose]] = collections.deque()
         """(tick, time, pose) of the frames handed to the child, not yet back."""
@@ -277,7 +288,8 @@ class Frames:
             if self._child is None:
                 self._child = _child()
                 with _NoSigint():
-                    self._child.conn.send(("open", pickle.dumps(self.spec)))
+                    opening = pickle.dumps(self.spec.camera()), self.spec.seed, self.spec.jpeg_quality
+                    self._child.conn.send(("open", *opening))
             with _NoSigint():
                 self._child.conn.send(("frame", tick, time, pose, state, rng, reference))
                 self._pending.append((tick, time, pose))
@@ -338,13 +350,7 @@ class Frames:
             child.proc.kill()
             child.end()
             return
-        try:
-            with _NoSigint():
-                child.conn.send(("close",))
-        except OSError:
-            child.end()
-            return
-        _idle.append(child)
+        _idle.append(child)  # its Microscope kept for the next recording
 
 
 if __name__ == "__main__":

@@ -744,18 +744,27 @@ class Microscope:
             TissueTexture(self.params) if self.params.tissue_contrast > 0 and self._core >= 0 else None
         )
         """The stain of the core (None: the flat disc)."""
-        seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        ref_seed, frame_seed_ = seq.spawn(2)
-        self._reference_rng = np.random.default_rng(ref_seed)
-        self._frame_rng = np.random.default_rng(frame_seed_)
+        self._reference: np.ndarray | None = None
+        self._reference_image: np.ndarray | None = None
+        self.reseed(seed)
         _check_gl_backend()
         self._renderer: mujoco.Renderer | None = _renderer(model, height_px, width_px)
         self._option = mujoco.MjvOption()
         self._option.sitegroup[:] = 0
-        self._reference: np.ndarray | None = None
-        self._reference_image: np.ndarray | None = None
         self._outside: np.ndarray | None = None
         """Mask of the pixels outside the roi (``_view``)."""
+
+    def reseed(self, seed: int | np.random.SeedSequence) -> None:
+        """Start over with ``seed``, as a new Microscope of it would (its reference
+        image's shot noise and its frames' stream), keeping the renderer: its GL
+        context and first frame cost ~150 ms on a software renderer. The ideal image
+        has no noise, so its reference is kept."""
+        seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        ref_seed, frame_seed_ = seq.spawn(2)
+        self._reference_rng = np.random.default_rng(ref_seed)
+        self._frame_rng = np.random.default_rng(frame_seed_)
+        if self.params.enabled:
+            self._reference = self._reference_image = None
 
     def render_ideal(self, data: mujoco.MjData) -> np.ndarray:
         """MuJoCo's RGB rendering (height_px, width_px, 3) uint8 of ``data``: the ideal image."""
