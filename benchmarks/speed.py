@@ -393,29 +393,34 @@ def move_case(
     Rerun recording to that file, made as ``--save rrd --microscope-hz HZ``
     makes it, and closed inside the clock."""
     config = MoveConfig(target=TARGET, controller=controller, max_time=seconds, hold_time=0.5)
-    dt = config.twin.timestep
     t0 = time.perf_counter()
+    result = recorded_move(config, 0, rrd, microscope_hz)
+    return round(result.sim_time / config.twin.timestep), time.perf_counter() - t0
+
+
+def recorded_move(config: MoveConfig, seed: int, rrd: Path | None, microscope_hz: float | None) -> Any:
+    """``run_move(config, seed)``, with ``rrd``: recorded to it as ``--save rrd
+    --microscope-hz HZ`` records (the recorder made, and closed, inside)."""
     if rrd is None:
-        result = run_move(config)
-    else:
-        flags = argparse.Namespace(save=rrd, connect=None, serve=False, microscope_hz=microscope_hz)
-        rec = recorder_from_args(flags, "speed")
-        assert rec is not None
-        with rec:
-            result = run_move(config, recorder=rec)
-    wall = time.perf_counter() - t0
-    return round(result.sim_time / dt), wall
+        return run_move(config, seed=seed)
+    flags = argparse.Namespace(save=rrd, connect=None, serve=False, microscope_hz=microscope_hz)
+    rec = recorder_from_args(flags, "speed")
+    assert rec is not None
+    with rec:
+        return run_move(config, seed=seed, recorder=rec)
 
 
-def whole_move_case(controller: str, _seconds: float) -> tuple[float, float]:
+def whole_move_case(controller: str, _seconds: float, rrd: Path | None = None) -> tuple[float, float]:
     """(physics steps, wall s) of trial 0 of Table II's Exp 2 with ``controller``, as
     ``reproduce table2`` runs it (its start jitter and seed; up to the trial's
     120 s, without the microscope's I row): the share of the plans and of the
-    settle window in a whole move, not in its first seconds."""
+    settle window in a whole move, not in its first seconds. With ``rrd``
+    recorded as ``--save rrd`` makes it (images at the default rate), the
+    recorder's set-up and its last frames counted."""
     spec = load_experiment("exp2")
     config = trial_config(spec, controller=controller)
     t0 = time.perf_counter()
-    result = run_move(config, seed=trial_seeds(0, 1)[0])
+    result = recorded_move(config, trial_seeds(0, 1)[0], rrd, DEFAULT_MICROSCOPE_HZ)
     return round(result.sim_time / config.twin.timestep), time.perf_counter() - t0
 
 
@@ -444,6 +449,10 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
         cases[f"run_move {c}, recording .rrd"] = partial(
             move_case, c, rrd=rrd, microscope_hz=DEFAULT_MICROSCOPE_HZ
         )
+    if s.whole_moves:
+        for c in ("sliding_mode", "shooting"):
+            rrd = tmp / f"loop_whole_{c}.rrd"
+            cases[f"Table II Exp 2 trial 0, {c}, recording .rrd"] = partial(whole_move_case, c, rrd=rrd)
     first = names[0]
     rrd = tmp / "loop_no_images.rrd"
     cases[f"run_move {first}, recording .rrd, no images"] = partial(

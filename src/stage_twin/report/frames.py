@@ -231,18 +231,14 @@ class _NoSigint:
     Ctrl-C cannot leave half a message in it; delivered on leaving."""
 
     def __enter__(self) -> None:
-        self._old = _sigmask(signal.SIG_BLOCK)
+        try:
+            self._old: Any = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        except (AttributeError, ValueError, OSError):  # not on this platform
+            self._old = None
 
     def __exit__(self, *exc: Any) -> None:
         if self._old is not None:
             signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
-
-
-def _sigmask(how: int) -> Any:
-    try:
-        return signal.pthread_sigmask(how, {signal.SIGINT})
-    except (AttributeError, ValueError, OSError):  # not on this platform
-        return None
 
 
 class Frames:
