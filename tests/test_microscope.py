@@ -322,7 +322,7 @@ def test_a_frame_of_the_scene_state_is_the_frame_of_the_data():
             for _ in range(40):
                 twin.step(tuple(rng.uniform(-40e-6, 40e-6, 2)))
             state = scene_state(twin.data)
-            assert sum(a.nbytes for a in state) < 10_000
+            assert len(state) < 10_000
             out = scene_data(m, state, out)
             seed = int(rng.integers(1 << 30))
             a = scope.render(twin.data, np.random.default_rng(seed))
@@ -330,7 +330,10 @@ def test_a_frame_of_the_scene_state_is_the_frame_of_the_data():
             np.testing.assert_array_equal(a, b)
             assert scope.measure_image(a) == scope.measure_image(b)
         partial = mujoco.MjData(m)  # the geoms' poses alone are not enough
-        for name, values in zip(SCENE_FIELDS, state):
+        for name in SCENE_FIELDS:
             if name.startswith("geom_"):
-                getattr(partial, name)[...] = values
+                getattr(partial, name)[...] = getattr(out, name)
         assert not np.array_equal(scope.render_ideal(partial), scope.render_ideal(twin.data))
+        for short in (Twin().model, m):  # another model's state, or a cut one
+            with pytest.raises(ValueError, match="not one of this model"):
+                scene_data(short, state if short is not m else state[:-8])

@@ -212,10 +212,10 @@ class RerunRecorder:
         ``microscope_hz`` is given (converted with the run's control period).
     scene_every: log the 3D scene every N ticks (default 5 = 20 Hz) and at
         the last tick; scalars are logged for every tick.
-    flush_every: the scalars, the scene and the microscope's measurements
-        are buffered and sent as columns every N ticks (and by ``close``; a
-        run that stops or raises loses nothing); the images and the text
-        log are logged as they come.
+    flush_every: the scalars, the scene and the microscope's images (JPEG)
+        and measurements are buffered and sent as columns every N ticks (and
+        by ``close``; a run that stops or raises loses nothing); the text log
+        is logged as it comes.
     microscope_background: render, measure and encode the microscope's frames
         in a process of their own (default; ``report.frames``), which overlaps
         them with the physics; the main thread copies the scene's state at the
@@ -282,6 +282,8 @@ class RerunRecorder:
         self._scene_rows: SceneColumns | None = None
         self._mic_pose: list[tuple[Any, ...]] = []
         """(tick, time, x_um, y_um, theta_deg, and image - truth of each) of each valid frame."""
+        self._mic_images: list[tuple[int, float, bytes]] = []
+        """(tick, time, JPEG) of each frame logged since the last flush."""
         self._mic_sample: list[tuple[int, float, np.ndarray]] = []
         self._mic_markers: list[tuple[int, float, np.ndarray]] = []
         self._mic_styled = False
@@ -531,7 +533,7 @@ class RerunRecorder:
             self._flush_scalars()
         if self._scene_rows is not None:
             self._scene_rows.send(self.stream)
-        if self._mic_sample or self._mic_pose:
+        if self._mic_images or self._mic_sample or self._mic_pose:
             self._flush_microscope()
 
     def _scalar_columns(self, rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -586,6 +588,13 @@ class RerunRecorder:
         import rerun as rr
 
         send = self.stream.send_columns
+        if self._mic_images:
+            ticks, times, jpegs = zip(*self._mic_images)
+            send(
+                "microscope/image",
+                indexes=time_columns(ticks, times),
+                columns=rr.EncodedImage.columns(blob=list(jpegs), media_type=["image/jpeg"] * len(jpegs)),
+            )
         if self._mic_sample:
             ticks, times, px = zip(*self._mic_sample)
             send(
@@ -609,7 +618,7 @@ class RerunRecorder:
             for j, k in enumerate(("x_um", "y_um", "theta_deg")):
                 columns.send(f"microscope/{k}", cols[:, j])
                 columns.send(f"microscope/error/{k}", cols[:, 3 + j])
-        self._mic_sample, self._mic_markers, self._mic_pose = [], [], []
+        self._mic_images, self._mic_sample, self._mic_markers, self._mic_pose = [], [], [], []
 
     def _stamp(self, at: tuple[int, float] | None = None) -> None:
         """Set the stream's time to the latest tick (or to ``at``: (tick, sim_time)),
@@ -692,14 +701,12 @@ class RerunRecorder:
                     rr.Points2D.from_fields(radii=3.0, colors=[(255, 200, 0)]),
                     static=True,
                 )
-            self._stamp(at)
-            image: Any
-            if isinstance(frame.image, bytes):
-                image = rr.EncodedImage(contents=frame.image, media_type="image/jpeg")
-            else:
-                image = rr.Image(frame.image)
-            self.stream.log("microscope/image", image)
             i, t = at
+            if isinstance(frame.image, bytes):  # JPEG: sent with the flush, as a column
+                self._mic_images.append((i, t, frame.image))
+            else:
+                self._stamp(at)
+                self.stream.log("microscope/image", rr.Image(frame.image))
             self._mic_sample.append((i, t, frame.sample_px))
             meas = frame.meas
             markers = meas.pixels

@@ -197,19 +197,26 @@ microscope's options (bodies, geoms, sites, tendons, cameras, lights; MuJoCo's
 ``mjv_addGeoms``) and what ``texture_factor`` reads (the core geom's pose)."""
 
 
-def scene_state(data: mujoco.MjData) -> tuple[np.ndarray, ...]:
-    """Copies of ``data``'s ``SCENE_FIELDS``: all a frame of its state needs (a few kB)."""
-    return tuple(getattr(data, name).copy() for name in SCENE_FIELDS)
+def scene_state(data: mujoco.MjData) -> bytes:
+    """``data``'s ``SCENE_FIELDS``, their bytes one after the other: all a frame of its
+    state needs (a few kB; one bytes object pickles in microseconds, twenty arrays
+    in ~80 us)."""
+    return b"".join([getattr(data, name).tobytes() for name in SCENE_FIELDS])
 
 
-def scene_data(
-    model: mujoco.MjModel, state: tuple[np.ndarray, ...], out: mujoco.MjData | None = None
-) -> mujoco.MjData:
-    """An MjData (``out``, or a new one) holding ``state`` (``scene_state``): it
-    renders and measures as the MjData the state was taken from."""
+def scene_data(model: mujoco.MjModel, state: bytes, out: mujoco.MjData | None = None) -> mujoco.MjData:
+    """An MjData (``out``, or a new one of ``model``) holding ``state``
+    (``scene_state`` of an MjData of the same model): it renders and measures as
+    the MjData the state was taken from."""
     data = mujoco.MjData(model) if out is None else out
-    for name, values in zip(SCENE_FIELDS, state, strict=True):
-        getattr(data, name)[...] = values
+    arrays = [getattr(data, name) for name in SCENE_FIELDS]
+    size = sum(a.nbytes for a in arrays)
+    if size != len(state):
+        raise ValueError(f"scene state of {len(state)} bytes is not one of this model ({size} bytes)")
+    at = 0
+    for a in arrays:
+        a[...] = np.frombuffer(state, a.dtype, a.size, at).reshape(a.shape)
+        at += a.nbytes
     return data
 
 
