@@ -23,9 +23,10 @@ control tick):
   trajectory each case ran: what "the loop at 0.9x of bare MuJoCo" means);
 * planner: wall time of one planning round of the shooting controller
   (``plan_moves``, ``benchmarks/planner.py``'s cases);
-* memory: peak resident memory (ru_maxrss) of a fresh ``stage-twin move``
-  process per case (without and with a recording, default microscope rate and
-  ``--microscope-hz 0``) and the recording's size per simulated second;
+* memory: peak resident memory of a fresh ``stage-twin move`` per case
+  (without and with a recording, default microscope rate and
+  ``--microscope-hz 0``), all its processes together (a recording's microscope
+  process included), and the recording's size per simulated second;
 * parallel: wall time of ``stage-twin reproduce table2 --controller NAME`` with
   ``--workers 1`` and ``--workers 2`` and of ``stage-twin sweep
   experiments/sweep_small.toml`` and of a sweep of eight whole moves
@@ -526,12 +527,34 @@ def section_planner(s: Settings, rep: Report) -> None:
 
 # -- child processes --------------------------------------------------------
 LAUNCHER = """
-import ctypes, json, os, resource, sys, time
-out, cmd = sys.argv[1], sys.argv[2:]
+import ctypes, json, os, resource, sys, threading, time
+out, sample, cmd = sys.argv[1], float(sys.argv[2]), sys.argv[3:]
 try:  # orphaned descendants (a fork server and its workers) come to this process to be reaped
     ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
 except (OSError, AttributeError):
     pass
+tree_peak, done = [0], threading.Event()
+def tree_rss():  # RSS [kB] of every descendant of this process, summed
+    kids = {}
+    for d in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{d}/stat") as f:
+                kids.setdefault(int(f.read().rsplit(")", 1)[1].split()[1]), []).append(int(d))
+        except (OSError, ValueError, IndexError):
+            pass
+    total, todo = 0, list(kids.get(os.getpid(), []))
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/statm") as f:
+                total += int(f.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
+        except (OSError, ValueError, IndexError):
+            pass
+        todo += kids.get(p, [])
+    return total
+def watch():
+    while not done.wait(sample):
+        tree_peak[0] = max(tree_peak[0], tree_rss())
 t0 = time.perf_counter()
 pid = os.fork()
 if pid == 0:
@@ -539,6 +562,8 @@ if pid == 0:
         os.execvp(cmd[0], cmd)
     finally:
         os._exit(127)
+if sample > 0:
+    threading.Thread(target=watch, daemon=True).start()
 _, status, _ = os.wait4(pid, 0)
 wall = time.perf_counter() - t0
 while True:  # every descendant, so that its CPU and memory are counted
@@ -546,11 +571,13 @@ while True:  # every descendant, so that its CPU and memory are counted
         os.wait()
     except ChildProcessError:
         break
+done.set()
 ru = resource.getrusage(resource.RUSAGE_CHILDREN)
 code = os.waitstatus_to_exitcode(status)
 cpu = ru.ru_utime + ru.ru_stime
 with open(out, "w") as f:
-    json.dump({"wall": wall, "returncode": code, "cpu": cpu, "maxrss_kb": ru.ru_maxrss}, f)
+    json.dump({"wall": wall, "returncode": code, "cpu": cpu, "maxrss_kb": ru.ru_maxrss,
+               "tree_peak_kb": tree_peak[0]}, f)
 """
 """Runs a command as its child and writes its wall time and rusage. A process
 starts with the peak RSS of the one it was forked from (the kernel carries the
@@ -558,7 +585,13 @@ parent's high-water mark through fork and exec into ru_maxrss), so the
 benchmark, itself a few hundred MB, does not fork the measured process: this
 small launcher does. It is a child subreaper (Linux), so worker processes
 started by a fork server, which are not the command's own children, are
-reaped by it and their CPU counted."""
+reaped by it and their CPU counted. ru_maxrss is the peak of the largest
+single process; with a sampling period > 0 it also samples the RSS of all the
+command's processes together (/proc, every period seconds) and keeps the
+largest sum: a recording's microscope process runs beside the command."""
+
+TREE_SAMPLE = 0.02
+"""Seconds between samples of the memory of a memory case's processes together."""
 
 
 @dataclass
@@ -571,17 +604,22 @@ class Child:
     child it waited for (worker processes), whichever is larger [MB]."""
     returncode: int
     log: Path
+    tree_peak_mb: float = math.nan
+    """The largest sampled RSS of all its processes together [MB] (``run_child``'s
+    ``sample``; NaN without)."""
 
 
-def run_child(cmd: Sequence[str], cwd: Path, log: Path) -> Child:
-    """Run ``cmd`` in a fresh process (output to ``log``) under ``LAUNCHER``."""
+def run_child(cmd: Sequence[str], cwd: Path, log: Path, sample: float = 0.0) -> Child:
+    """Run ``cmd`` in a fresh process (output to ``log``) under ``LAUNCHER``; with
+    ``sample`` > 0 s also the peak of its processes' memory together."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     stats = log.with_suffix(".rusage.json")
     with open(log, "w") as out:
-        launch = [sys.executable, "-I", "-S", "-c", LAUNCHER, str(stats), *cmd]
+        launch = [sys.executable, "-I", "-S", "-c", LAUNCHER, str(stats), str(sample), *cmd]
         subprocess.run(launch, cwd=cwd, stdout=out, stderr=subprocess.STDOUT, env=env, check=True)
     r = json.loads(stats.read_text())
-    return Child(r["wall"], r["cpu"], r["maxrss_kb"] / 1024, r["returncode"], log)
+    tree = r["tree_peak_kb"] / 1024 if sample > 0 else math.nan
+    return Child(r["wall"], r["cpu"], r["maxrss_kb"] / 1024, r["returncode"], log, tree)
 
 
 def cli(*args: str) -> list[str]:
@@ -600,7 +638,8 @@ def failed(child: Child, ok: Sequence[int] = (0,)) -> bool:
 def section_memory(s: Settings, rep: Report, tmp: Path) -> None:
     secs = f"{s.memory_seconds:g}"
     print(
-        f"\n== memory: peak RSS (ru_maxrss) of a fresh process per case; stage-twin move --target "
+        f"\n== memory: peak RSS of a fresh process per case (ru_maxrss), of a move's processes together "
+        f"(sampled); stage-twin move --target "
         f"{' '.join(TARGET_ARGS)} --max-time {secs} (paper's controller); recording size per simulated s"
     )
     base = run_child(
@@ -620,20 +659,22 @@ def section_memory(s: Settings, rep: Report, tmp: Path) -> None:
     plain = math.nan
     for i, (name, extra, size_label) in enumerate(cases):
         rrd = tmp / f"memory{i}.rrd"
-        child = run_child(cli(*move, *extra, *([str(rrd)] if extra else [])), tmp, tmp / f"memory{i}.log")
+        args = cli(*move, *extra, *([str(rrd)] if extra else []))
+        child = run_child(args, tmp, tmp / f"memory{i}.log", sample=TREE_SAMPLE)
         if failed(child, ok=(0, 1)):  # 1: the move did not converge (it is cut at --max-time)
             continue
         sim = float(json.loads(child.log.read_text().strip().splitlines()[-1])["sim_time_s"])
         if not extra:
-            plain = child.maxrss_mb
+            plain = child.tree_peak_mb
         rep.add(
             Figure(
                 "memory",
-                f"{name}, ran {sim:.2f} s",
-                child.maxrss_mb,
+                f"{name}, ran {sim:.2f} s: all its processes together",
+                child.tree_peak_mb,
                 "MB peak RSS",
-                ratio=child.maxrss_mb / plain if extra and math.isfinite(plain) else None,
+                ratio=child.tree_peak_mb / plain if extra and math.isfinite(plain) else None,
                 ratio_to="no recording",
+                note=f"sampled every {TREE_SAMPLE * 1e3:g} ms; largest process {fmt(child.maxrss_mb)} MB",
             )
         )
         if extra:
