@@ -293,3 +293,24 @@ def test_thetadot_zero_paths_of_the_physical_model_are_log_spirals(theta_deg):
         p = p + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     assert spiral_invariant(Pose(p[0], p[1], th)) == pytest.approx(lam0, abs=1e-9)
     assert np.hypot(*(p - [3e-3, -2e-3])) > 9e-3
+
+
+@pytest.mark.parametrize("model", [PaperModel(), PhysicalModel()], ids=["paper", "physical"])
+def test_the_path_of_one_pose_is_the_numpy_rk4_bit_for_bit(model):
+    """``integrate_path`` of one pose takes its RK4 steps on floats (the planner's
+    roll-outs); they are ``_rk4_step`` on numpy arrays of ``pose_rate``, the same
+    numbers to the last bit, over random poses, tip moves and substep counts."""
+    from stage_twin.kinematics import _rk4_step, integrate_path
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        start = np.array([*rng.uniform(-300e-6, 300e-6, 2), math.radians(rng.uniform(-12, 12))])
+        u = rng.uniform(-3e-3, 3e-3, 2)
+        n = int(rng.integers(2, 12))
+        f = lambda p: pose_rate(model, Pose(p[0], p[1], p[2]), u)  # noqa: B023
+        path = [start]
+        for _ in range(n):
+            path.append(_rk4_step(f, path[-1], 1.0 / n))
+        got = integrate_path(model, start, u, 1.0, n)
+        assert got.shape == (n + 1, 3) and got.dtype == np.float64
+        assert np.array_equal(got, np.array(path)), (start, u, n)

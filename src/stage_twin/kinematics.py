@@ -46,7 +46,7 @@ differentiates the RK4 steps of a roll-out (for the shooting planner).
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -183,11 +183,15 @@ def pose_rate(
 ) -> np.ndarray:
     """[xdot_O, ydot_O, thetadot] for tip velocities u = [u1, u2] (Eq. 5 + model)."""
     u = np.asarray(u, float)
-    u1, u2 = u[0], u[1]
+    return np.array(_pose_rate_terms(model, pose, u[0], u[1], alpha, g))
+
+
+def _pose_rate_terms(model: PassiveModel, pose: Pose, u1, u2, alpha: float | None, g: StageGeometry):
+    """``pose_rate``'s three entries, for u1, u2 given apart."""
     gains = model.theta_gains(pose, alpha)
     thetadot = gains[0] * u1 + gains[1] * u2
     cc, sc, b0, b1 = _tip_terms(pose, g)  # A = [[cc, -sc], [sc, cc]], b (Eq. 5)
-    return np.array([cc * u1 + -sc * u2 + b0 * thetadot, sc * u1 + cc * u2 + b1 * thetadot, thetadot])
+    return cc * u1 + -sc * u2 + b0 * thetadot, sc * u1 + cc * u2 + b1 * thetadot, thetadot
 
 
 def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> np.ndarray:
@@ -217,12 +221,40 @@ def integrate_path(
     model); shape (substeps + 1, 3, ...). The model is driftless, so u = d / 1 s
     over 1 s is the path of a tip displacement d."""
     u = np.asarray(u, float)
-    f = lambda p: pose_rate(model, Pose(p[0], p[1], p[2]), u, g=g)
     h = duration / substeps
-    path = [np.asarray(pose, float)]
+    start = np.asarray(pose, float)
+    if start.ndim == 1 and u.ndim == 1:
+        return np.array(_path_of_one(model, start.tolist(), u.tolist(), h, substeps, g))
+    f = lambda p: pose_rate(model, Pose(p[0], p[1], p[2]), u, g=g)
+    path = [start]
     for _ in range(substeps):
         path.append(_rk4_step(f, path[-1], h))
     return np.array(path)
+
+
+def _path_of_one(
+    model: PassiveModel, p: list[float], u: list[float], h: float, substeps: int, g: StageGeometry
+) -> list[Any]:
+    """``integrate_path`` of one pose: the steps of ``_rk4_step`` entry by entry, in
+    the same order, so the same numbers (tested), without a numpy array per stage
+    (the shooting planner's roll-outs, thousands of steps a plan)."""
+    (u1, u2), half, sixth = u, h / 2, h / 6
+
+    def rate(x: Any, y: Any, th: Any) -> tuple[Any, Any, Any]:
+        return _pose_rate_terms(model, Pose(x, y, th), u1, u2, None, g)
+
+    x, y, th = p
+    path: list[Any] = [p]
+    for _ in range(substeps):
+        k1 = rate(x, y, th)
+        k2 = rate(x + half * k1[0], y + half * k1[1], th + half * k1[2])
+        k3 = rate(x + half * k2[0], y + half * k2[1], th + half * k2[2])
+        k4 = rate(x + h * k3[0], y + h * k3[1], th + h * k3[2])
+        x = x + sixth * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        y = y + sixth * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        th = th + sixth * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        path.append((x, y, th))
+    return path
 
 
 def integrate_pose(
