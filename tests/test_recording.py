@@ -598,3 +598,24 @@ def test_an_interrupt_while_a_scene_row_is_built_leaves_the_recording_whole(tmp_
     assert temporal["/scene/tips"]["tick"] == list(range(0, 40, 5))
     ticks, _x = series(temporal, "/state/x_um")
     assert list(ticks) == list(range(41))
+
+
+def test_raw_microscope_images_from_the_process_are_those_taken_in_process(tmp_path):
+    """``jpeg_quality=0`` logs the raw RGB frames (691 kB each, more than a socket
+    buffer holds): from the microscope's process they are the frames taken in this
+    process, entity by entity."""
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.5, hold_time=0.2)
+    content = []
+    for background in (True, False):
+        path = tmp_path / f"raw_{background}.rrd"
+        rec = RerunRecorder(
+            path, microscope_every=5, jpeg_quality=0, microscope_background=background, name="raw"
+        )
+        with rec:
+            run_move(config, recorder=rec)
+        content.append(_content(path))
+    temporal, _, _ = read_rrd(tmp_path / "raw_True.rrd")
+    images = temporal["/microscope/image"]
+    assert not any(k.startswith("EncodedImage") for k in images)
+    assert len(images["tick"]) == len(range(0, 51, 5)) + 1
+    assert content[0] == content[1]
