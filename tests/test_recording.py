@@ -619,3 +619,40 @@ def test_raw_microscope_images_from_the_process_are_those_taken_in_process(tmp_p
     assert not any(k.startswith("EncodedImage") for k in images)
     assert len(images["tick"]) == len(range(0, 51, 5)) + 1
     assert content[0] == content[1]
+
+
+def test_a_ctrl_c_held_back_while_a_frame_arrives_loses_no_frame(tmp_path, monkeypatch):
+    """SIGINT is held back while a finished frame is read from the microscope's
+    process and delivered as the read ends. Delivered there (here: raised as the
+    5th frame comes in), the frame is already the recorder's: every frame taken
+    is in the file, none skipped."""
+    from stage_twin.report import frames
+
+    real_exit, real_receive = frames._NoSigint.__exit__, frames.Frames._receive
+    state = {"receiving": False, "frames": 0}
+
+    def receive(self, timeout):
+        state["receiving"] = True
+        try:
+            return real_receive(self, timeout)
+        finally:
+            state["receiving"] = False
+
+    def exit_(self, *exc):
+        real_exit(self, *exc)
+        if state["receiving"]:
+            state["frames"] += 1
+            if state["frames"] == 5:
+                raise KeyboardInterrupt
+
+    monkeypatch.setattr(frames.Frames, "_receive", receive)
+    monkeypatch.setattr(frames._NoSigint, "__exit__", exit_)
+    path = tmp_path / "held_back.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
+    with pytest.raises(KeyboardInterrupt), RerunRecorder(path, microscope_every=3, flush_every=1000) as rec:
+        run_move(config, recorder=rec)
+    assert state["frames"] > 5  # close went on receiving
+    temporal, _static, _ = read_rrd(path)
+    ticks = temporal["/microscope/image"]["tick"]
+    last, _x = series(temporal, "/state/x_um")
+    assert ticks == list(range(0, ticks[-1] + 1, 3)) and ticks[-1] >= last[-1] - 3

@@ -310,13 +310,13 @@ class Frames:
                 if timeout > 0:
                     self._give_up(TimeoutError(f"microscope process gave no frame in {timeout:.0f} s"))
                 return False
-            with _NoSigint():
+            with _NoSigint():  # a Ctrl-C is delivered after the frame is in _done
                 frame = conn.recv()
                 self._pending.popleft()
+                self._done.append(frame)
         except Exception as exc:  # EOF, a broken socket, a message that does not unpickle
             self._give_up(exc)
             return False
-        self._done.append(frame)
         return True
 
     def _give_up(self, exc: BaseException) -> None:
