@@ -4,6 +4,8 @@ import argparse
 import collections
 import json
 import math
+import os
+import signal
 
 import numpy as np
 import pyarrow as pa
@@ -547,8 +549,6 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
     """A terminal's Ctrl-C (SIGINT to the whole process group, the microscope's process
     included) during ``move --save``: exit 130 with one line, the file readable with
     every frame up to the last tick recorded, and no microscope process left over."""
-    import os
-    import signal
     import subprocess
     import sys
     import time
@@ -656,3 +656,41 @@ def test_a_ctrl_c_held_back_while_a_frame_arrives_loses_no_frame(tmp_path, monke
     ticks = temporal["/microscope/image"]["tick"]
     last, _x = series(temporal, "/state/x_um")
     assert ticks == list(range(0, ticks[-1] + 1, 3)) and ticks[-1] >= last[-1] - 3
+
+
+class _StopsTheMicroscope(RerunRecorder):
+    def tick(self, sample, plant):
+        super().tick(sample, plant)
+        if self._tick == 30:
+            self._log_frames(wait=True)  # the frames of ticks 0, 4, ..., 28 are back
+            os.kill(self._frames._child.proc.pid, signal.SIGSTOP)  # stuck: it answers no more
+
+
+def test_a_microscope_process_that_stops_answering_is_given_up_once(tmp_path, monkeypatch):
+    """The microscope's process stops at tick 30 (SIGSTOP): the recorder waits for
+    the oldest frame ``WAIT_TIMEOUT`` (here 1 s) once the queue is full, then gives
+    the process up (killed), logs one WARN and records the run to the end without
+    images; it starts no other process."""
+    from stage_twin.report import frames
+
+    monkeypatch.setattr(frames.Frames, "WAIT_TIMEOUT", 1.0)
+    frames._end_idle()
+    started = []
+    real_init = frames._Child.__init__
+
+    def init(self):
+        started.append(self)
+        real_init(self)
+
+    monkeypatch.setattr(frames._Child, "__init__", init)
+    path = tmp_path / "stopped.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=1.5, hold_time=0.2)
+    with _StopsTheMicroscope(path, microscope_every=4, flush_every=1000) as rec:
+        result = run_move(config, recorder=rec)
+    assert len(started) == 1 and started[0].proc.poll() is not None
+    temporal, _, _ = read_rrd(path)
+    assert temporal["/microscope/image"]["tick"] == list(range(0, 30, 4))
+    warnings = [tx for lv, tx in texts(temporal) if "microscope disabled" in tx]
+    assert len(warnings) == 1 and "gave no frame in 1 s" in warnings[0], warnings
+    _, x = series(temporal, "/state/x_um")
+    assert len(x) == len(result.samples["t"])

@@ -275,11 +275,11 @@ class Frames:
         if self._taker is not None:
             self._done.append(self._taker.take(tick, time, pose, state, rng, reference))
             return
-        if self._lost is not None:
-            self._done.append(Frame(tick, time, pose, error=self._lost))
-            return
         while len(self._pending) >= self.DEPTH and self._lost is None:
             self._receive(self.WAIT_TIMEOUT)
+        if self._lost is not None:  # the child is gone: so is this frame
+            self._done.append(Frame(tick, time, pose, error=self._lost))
+            return
         try:
             if self._child is None:
                 self._child = _child()
