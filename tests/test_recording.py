@@ -6,6 +6,7 @@ import json
 import math
 import os
 import signal
+import time
 
 import numpy as np
 import pyarrow as pa
@@ -546,12 +547,26 @@ def test_ctrl_c_keeps_every_frame_handed_to_the_microscope_process(tmp_path):
 
 @pytest.mark.slow
 def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process(tmp_path):
-    """A terminal's Ctrl-C (SIGINT to the whole process group, the microscope's process
-    included) during ``move --save``: exit 130 with one line, the file readable with
-    every frame up to the last tick recorded, and no microscope process left over."""
+    """A terminal's Ctrl-C (SIGINT to the command's process group; the microscope's
+    process has a group of its own) during ``move --save``: exit 130 with one line,
+    the file readable with every frame up to the last tick recorded, and the
+    microscope's process ended with the command."""
     import subprocess
     import sys
-    import time
+
+    def microscope_processes(parent):
+        found = []
+        for d in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                with open(f"/proc/{d}/cmdline", "rb") as f:
+                    cmdline = f.read()
+            except OSError:
+                continue
+            if ppid == parent and b"stage_twin.report.frames" in cmdline:
+                found.append(int(d))
+        return found
 
     path = tmp_path / "sigint.rrd"
     cmd = [sys.executable, "-m", "stage_twin", "move", "--target", "100", "100", "10"]
@@ -560,6 +575,8 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
         cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     time.sleep(4.0)  # past the start (~1.5 s), well before the 100 s move ends
+    children = microscope_processes(proc.pid)
+    assert len(children) == 1 and os.getpgid(children[0]) != proc.pid
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and err == "stage-twin: interrupted\n" and out == ""
@@ -568,7 +585,7 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
     assert len(ticks) > 100
     assert temporal["/microscope/image"]["tick"] == list(range(0, ticks[-1] + 1, 10))
     with pytest.raises(ProcessLookupError):
-        os.killpg(proc.pid, 0)  # the group is gone: the microscope's process ended too
+        os.kill(children[0], 0)  # ended (and reaped) before the command exited
 
 
 def test_an_interrupt_while_a_scene_row_is_built_leaves_the_recording_whole(tmp_path, monkeypatch):
@@ -621,41 +638,44 @@ def test_raw_microscope_images_from_the_process_are_those_taken_in_process(tmp_p
     assert content[0] == content[1]
 
 
-def test_a_ctrl_c_held_back_while_a_frame_arrives_loses_no_frame(tmp_path, monkeypatch):
-    """SIGINT is held back while a finished frame is read from the microscope's
-    process and delivered as the read ends. Delivered there (here: raised as the
-    5th frame comes in), the frame is already the recorder's: every frame taken
-    is in the file, none skipped."""
-    from stage_twin.report import frames
+@pytest.mark.parametrize("at", ["recv", "send"])
+def test_a_real_sigint_while_a_frame_crosses_loses_no_frame(tmp_path, monkeypatch, at):
+    """A terminal's SIGINT lands while a frame crosses the socket (here: sent to this
+    process just as the 5th frame is read from, or handed to, the microscope's
+    process; rerun's own threads, which do not block SIGINT, are running). It is held
+    until the frame is the recorder's: the file has every frame taken, none skipped;
+    and the process, reused, gives the next recording its own frames only."""
+    from multiprocessing.connection import Connection
 
-    real_exit, real_receive = frames._NoSigint.__exit__, frames.Frames._receive
-    state = {"receiving": False, "frames": 0}
+    real = getattr(Connection, at)
+    count = [0]
 
-    def receive(self, timeout):
-        state["receiving"] = True
-        try:
-            return real_receive(self, timeout)
-        finally:
-            state["receiving"] = False
+    def crossing(self, *args):
+        out = real(self, *args)
+        is_frame = at == "recv" or args[0][0] == "frame"
+        count[0] += is_frame
+        if is_frame and count[0] == 5:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.02)  # long enough for another thread to take the signal, as it may
+        return out
 
-    def exit_(self, *exc):
-        real_exit(self, *exc)
-        if state["receiving"]:
-            state["frames"] += 1
-            if state["frames"] == 5:
-                raise KeyboardInterrupt
-
-    monkeypatch.setattr(frames.Frames, "_receive", receive)
-    monkeypatch.setattr(frames._NoSigint, "__exit__", exit_)
-    path = tmp_path / "held_back.rrd"
+    monkeypatch.setattr(Connection, at, crossing)
+    path = tmp_path / f"sigint_{at}.rrd"
     config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
     with pytest.raises(KeyboardInterrupt), RerunRecorder(path, microscope_every=3, flush_every=1000) as rec:
         run_move(config, recorder=rec)
-    assert state["frames"] > 5  # close went on receiving
+    assert count[0] > 5 if at == "recv" else count[0] == 5  # close received the rest; nothing more was sent
     temporal, _static, _ = read_rrd(path)
     ticks = temporal["/microscope/image"]["tick"]
     last, _x = series(temporal, "/state/x_um")
     assert ticks == list(range(0, ticks[-1] + 1, 3)) and ticks[-1] >= last[-1] - 3
+    monkeypatch.setattr(Connection, at, real)
+    again = tmp_path / "after.rrd"
+    short = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=0.5, hold_time=0.2)
+    with RerunRecorder(again, microscope_every=3) as rec:
+        run_move(short, recorder=rec)
+    temporal, _static, _ = read_rrd(again)
+    assert temporal["/microscope/image"]["tick"] == [*range(0, 51, 3), 50]  # and the final frame
 
 
 class _StopsTheMicroscope(RerunRecorder):

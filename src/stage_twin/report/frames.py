@@ -26,15 +26,19 @@ import contextlib
 import io
 import os
 import pickle
+import queue
 import signal
 import socket
 import subprocess
 import sys
+import threading
+from collections.abc import Iterator
 from multiprocessing.connection import Connection
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..files import deferred_interrupt
 from ..geometry import Pose
 
 __all__ = ["Frame", "Frames", "ScopeSpec", "encode_image"]
@@ -130,14 +134,26 @@ class _Taker:
 # -- the child process ------------------------------------------------------------------
 def _serve(conn: Connection) -> None:
     """The child's loop: ("open", camera, seed, jpeg_quality) starts a recording,
-    ("frame", task...) -> a Frame, ("exit",) ends."""
+    ("frame", task...) -> a Frame, ("exit",) ends. A thread of its own reads the
+    requests as they come, so the parent's sends never wait on this process's
+    replies (both directions of the socket full would block both sides)."""
+    requests: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+
+    def read() -> None:
+        try:
+            while True:
+                msg = conn.recv()
+                requests.put(msg)
+                if msg[0] == "exit":
+                    return
+        except Exception:  # EOF (the parent is gone), or a request that does not unpickle
+            requests.put(("exit",))
+
+    threading.Thread(target=read, name="requests", daemon=True).start()
     taker: _Taker | None = None
     try:
         while True:
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):
-                return
+            msg = requests.get()
             if msg[0] == "frame":
                 assert taker is not None
                 frame = taker.take(*msg[1:])
@@ -157,7 +173,7 @@ def _serve(conn: Connection) -> None:
 
 
 def main(argv: list[str]) -> int:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; it waits for its frames
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it has a process group of its own, too)
     import stage_twin  # noqa: F401  (MUJOCO_GL before mujoco)
 
     with contextlib.closing(Connection(int(argv[0]))) as conn:
@@ -178,6 +194,7 @@ class _Child:
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 env=_child_env(),
+                process_group=0,  # a terminal's Ctrl-C goes to the command, which waits for its frames
             )
         finally:
             theirs.close()
@@ -226,21 +243,6 @@ def _child() -> _Child:
     return _Child()
 
 
-class _NoSigint:
-    """Holds SIGINT back (on the main thread) while a message crosses the socket, so a
-    Ctrl-C cannot leave half a message in it; delivered on leaving."""
-
-    def __enter__(self) -> None:
-        try:
-            self._old: Any = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        except (AttributeError, ValueError, OSError):  # not on this platform
-            self._old = None
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._old is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
-
-
 class Frames:
     """The frames of one recording, in the order they were taken; in a child process
     (``background``) or at once.
@@ -264,7 +266,7 @@ class Frames:
         self._child: _Child | None = None
         self._pending: collections.deque[tuple[int, float, Pose]] = collections.deque()
         """(tick, time, pose) of the frames handed to the child, not yet back."""
-        self._done: list[Frame] = []
+        self._done: collections.deque[Frame] = collections.deque()
         self._lost: BaseException | None = None
         """Why the child is gone (its frames then fail with it)."""
 
@@ -283,23 +285,25 @@ class Frames:
         try:
             if self._child is None:
                 self._child = _child()
-                with _NoSigint():
+                with deferred_interrupt():
                     opening = pickle.dumps(self.spec.camera()), self.spec.seed, self.spec.jpeg_quality
                     self._child.conn.send(("open", *opening))
-            with _NoSigint():
+            with deferred_interrupt():
                 self._child.conn.send(("frame", tick, time, pose, state, rng, reference))
                 self._pending.append((tick, time, pose))
         except OSError as exc:
             self._give_up(exc)
             self._done.append(Frame(tick, time, pose, error=self._lost))
 
-    def collect(self, wait: bool) -> list[Frame]:
-        """The frames finished since the last call, in order (``wait``: all submitted)."""
+    def collect(self, wait: bool) -> Iterator[Frame]:
+        """The frames finished and not yet collected, in order (``wait``: every frame
+        submitted), each handed over as the caller asks for the next: a caller
+        interrupted while it logs one leaves the later ones for the next call."""
         while self._pending and self._lost is None:
             if not self._receive(self.WAIT_TIMEOUT if wait else 0.0):
                 break
-        out, self._done = self._done, []
-        return out
+        while self._done:
+            yield self._done.popleft()
 
     def _receive(self, timeout: float) -> bool:
         """One finished frame from the child, waiting up to ``timeout`` s; False if none."""
@@ -310,7 +314,7 @@ class Frames:
                 if timeout > 0:
                     self._give_up(TimeoutError(f"microscope process gave no frame in {timeout:.0f} s"))
                 return False
-            with _NoSigint():  # a Ctrl-C is delivered after the frame is in _done
+            with deferred_interrupt():  # a Ctrl-C is raised once the frame is in _done
                 frame = conn.recv()
                 self._pending.popleft()
                 self._done.append(frame)

@@ -351,20 +351,20 @@ class RerunRecorder:
             return
         try:
             self._flush(wait_frames=True)
-        finally:
+        finally:  # even if that was interrupted (a second Ctrl-C while it waits for frames)
             self._closed = True
-        try:
-            # A file is flushed completely; a network sink may have nobody at the other
-            # end (no viewer running), so give up on it after NETWORK_FLUSH_TIMEOUT.
             try:
-                self.stream.flush(timeout_sec=NETWORK_FLUSH_TIMEOUT if self._network else 1e38)
-            except RuntimeError as exc:  # nobody took the data: say so, do not hang
-                log.warning("Rerun recording %r: %s", self.name, exc)
-            if not self._owns_server:  # the server lives until the process exits
-                self.stream.disconnect()
-        finally:
-            if self._frames is not None:
-                self._frames.close()
+                # A file is flushed completely; a network sink may have nobody at the other
+                # end (no viewer running), so give up on it after NETWORK_FLUSH_TIMEOUT.
+                try:
+                    self.stream.flush(timeout_sec=NETWORK_FLUSH_TIMEOUT if self._network else 1e38)
+                except RuntimeError as exc:  # nobody took the data: say so, do not hang
+                    log.warning("Rerun recording %r: %s", self.name, exc)
+                if not self._owns_server:  # the server lives until the process exits
+                    self.stream.disconnect()
+            finally:
+                if self._frames is not None:
+                    self._frames.close()
 
     # -- Recorder protocol ----------------------------------------------------------------
     def start(self, config: Any, seed: int, plant: Any) -> None:

@@ -1,0 +1,53 @@
+"""The microscope's frames process (``stage_twin.report.frames``) on its own."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from stage_twin.geometry import Pose
+from stage_twin.report.frames import Frames, ScopeSpec
+
+MANY_BODIES = 400
+
+
+def _crowded_model() -> mujoco.MjModel:
+    """A camera "microscope" over 400 free bodies: ~110 kB of scene state a frame."""
+    bodies = "".join(
+        f'<body pos="{0.001 * (i % 20)} {0.001 * (i // 20)} 0"><freejoint/><geom size="0.0003"/></body>'
+        for i in range(MANY_BODIES)
+    )
+    xml = f"""<mujoco><visual><global offwidth="480" offheight="480"/></visual>
+      <worldbody><camera name="microscope" pos="0 0 0.05" fovy="2.75"/><site name="sample"/>{bodies}</worldbody></mujoco>"""
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+@pytest.mark.timeout(120)
+def test_large_states_and_raw_frames_do_not_block_both_ends_of_the_socket():
+    """Eight frames of a large model (~110 kB of state each, more than the socket
+    holds) with raw replies (691 kB each): the process reads its requests while it
+    answers, so neither end waits on the other for good; every frame comes back,
+    in order, each the image the in-process microscope takes of its state."""
+    from stage_twin.sensing.microscope import scene_state
+
+    model = _crowded_model()
+    data = mujoco.MjData(model)
+    spec = ScopeSpec(model, 480, None, 0, None, 0)
+    assert len(scene_state(data)) * Frames.DEPTH > 500_000
+    background, at_once = Frames(spec, background=True), Frames(spec, background=False)
+    got, expected = [], []
+    try:
+        for tick in range(20):
+            data.qpos[0] = 1e-4 * tick  # the first body moves across the view
+            mujoco.mj_forward(model, data)
+            for frames in (background, at_once):
+                frames.submit(tick, 0.01 * tick, Pose(0.0, 0.0, 0.0), data, None, Pose(0.0, 0.0, 0.0))
+            got += background.collect(wait=False)
+        got += background.collect(wait=True)
+        expected = list(at_once.collect(wait=True))
+    finally:
+        background.close()
+        at_once.close()
+    assert [f.tick for f in got] == list(range(20)) and all(f.error is None for f in got)
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(a.image, b.image)
+    assert not np.array_equal(got[0].image, got[-1].image)
