@@ -194,7 +194,9 @@ SCENE_FIELDS = (
 )
 """The MjData arrays a frame is made from: what ``mjv_updateScene`` reads with the
 microscope's options (bodies, geoms, sites, tendons, cameras, lights; MuJoCo's
-``mjv_addGeoms``) and what ``texture_factor`` reads (the core geom's pose)."""
+``mjv_addGeoms``) and what ``texture_factor`` reads (the core geom's pose). A model
+with rangefinder sensors or flexes would also need ``sensordata`` and
+``flexvert_xpos``; the stage's models have neither."""
 
 
 def scene_state(data: mujoco.MjData) -> bytes:
