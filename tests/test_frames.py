@@ -16,8 +16,9 @@ def _crowded_model() -> mujoco.MjModel:
         f'<body pos="{0.001 * (i % 20)} {0.001 * (i // 20)} 0"><freejoint/><geom size="0.0003"/></body>'
         for i in range(MANY_BODIES)
     )
+    camera = '<camera name="microscope" pos="0 0 0.05" fovy="2.75"/><site name="sample"/>'
     xml = f"""<mujoco><visual><global offwidth="480" offheight="480"/></visual>
-      <worldbody><camera name="microscope" pos="0 0 0.05" fovy="2.75"/><site name="sample"/>{bodies}</worldbody></mujoco>"""
+      <worldbody>{camera}{bodies}</worldbody></mujoco>"""
     return mujoco.MjModel.from_xml_string(xml)
 
 
