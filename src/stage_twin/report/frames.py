@@ -14,8 +14,11 @@ each at its tick (tested).
 
 The child is reused: a recording that ends hands it back, idle, to the next one of
 the process; idle children end with the process (and each ends by itself on the
-end of its socket, should the process die). The child ignores SIGINT: after a
-Ctrl-C the recorder still receives, and logs, every frame it handed over.
+end of its socket, should the process die). The child runs in a process group of
+its own and ignores SIGINT, and the recorder holds a Ctrl-C back while a frame
+crosses the socket: after a Ctrl-C it still receives, and logs, every frame it
+handed over. The child reads its requests on a thread of its own, so neither end
+waits on the other with both directions of the socket full.
 """
 
 from __future__ import annotations
