@@ -1,5 +1,7 @@
 """The microscope's frames process (``stage_twin.report.frames``) on its own."""
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -52,3 +54,31 @@ def test_large_states_and_raw_frames_do_not_block_both_ends_of_the_socket():
     for a, b in zip(got, expected, strict=True):
         np.testing.assert_array_equal(a.image, b.image)
     assert not np.array_equal(got[0].image, got[-1].image)
+
+
+def test_a_command_that_dies_with_frames_in_the_works_leaves_a_quiet_process_that_ends():
+    """The command exits at once (``os._exit``, no clean-up) with frames still in the
+    microscope's process: the process ends by itself (the end of its socket) and
+    writes nothing to the terminal (no traceback of the frame it could not send)."""
+    import subprocess
+    import sys
+
+    script = """
+import os, mujoco
+import stage_twin
+from stage_twin.geometry import Pose
+from stage_twin.plant.twin import Twin
+from stage_twin.report.frames import Frames, ScopeSpec
+twin = Twin()
+frames = Frames(ScopeSpec(twin.model, 480, None, 0, None, 0), background=True)
+for tick in range(8):
+    frames.submit(tick, 0.0, Pose(0.0, 0.0, 0.0), twin.data, None, Pose(0.0, 0.0, 0.0))
+print(frames._child.proc.pid, flush=True)
+os._exit(0)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    # run() returns once every holder of the stderr pipe has closed it: the process ended
+    # (gone, or a zombie for init to reap).
+    stat = Path(f"/proc/{int(done.stdout)}/stat")
+    assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"

@@ -179,8 +179,8 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it has a process group of its own, too)
     import stage_twin  # noqa: F401  (MUJOCO_GL before mujoco)
 
-    with contextlib.closing(Connection(int(argv[0]))) as conn:
-        _serve(conn)
+    with contextlib.closing(Connection(int(argv[0]))) as conn, contextlib.suppress(OSError):
+        _serve(conn)  # (OSError: the command is gone while a frame was sent; nobody to tell)
     return 0
 
 
