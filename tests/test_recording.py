@@ -516,10 +516,16 @@ def test_a_microscope_process_that_dies_midway_is_disabled_once(tmp_path):
     config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=1.0, hold_time=0.2)
     with _KillsTheMicroscope(path, microscope_every=4, flush_every=1000) as rec:
         result = run_move(config, recorder=rec)
+    _assert_frames_to_tick_30_then_disabled(path, result, "microscope process ended")
+
+
+def _assert_frames_to_tick_30_then_disabled(path, result, reason):
+    """The file has the frames of ticks 0, 4, ..., 28, one WARN with ``reason``, and
+    the scalars of every tick of ``result``."""
     temporal, _, _ = read_rrd(path)
     assert temporal["/microscope/image"]["tick"] == list(range(0, 30, 4))
     warnings = [tx for lv, tx in texts(temporal) if "microscope disabled" in tx]
-    assert len(warnings) == 1 and "microscope process ended" in warnings[0], warnings
+    assert len(warnings) == 1 and reason in warnings[0], warnings
     _, x = series(temporal, "/state/x_um")
     assert len(x) == len(result.samples["t"])
 
@@ -708,9 +714,4 @@ def test_a_microscope_process_that_stops_answering_is_given_up_once(tmp_path, mo
     with _StopsTheMicroscope(path, microscope_every=4, flush_every=1000) as rec:
         result = run_move(config, recorder=rec)
     assert len(started) == 1 and started[0].proc.poll() is not None
-    temporal, _, _ = read_rrd(path)
-    assert temporal["/microscope/image"]["tick"] == list(range(0, 30, 4))
-    warnings = [tx for lv, tx in texts(temporal) if "microscope disabled" in tx]
-    assert len(warnings) == 1 and "gave no frame in 1 s" in warnings[0], warnings
-    _, x = series(temporal, "/state/x_um")
-    assert len(x) == len(result.samples["t"])
+    _assert_frames_to_tick_30_then_disabled(path, result, "gave no frame in 1 s")
