@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -43,12 +44,14 @@ from .params import GEOMETRY, ParameterError, StageGeometry
 __all__ = [
     "Pose",
     "Tips",
+    "alpha_at",
     "alpha_of_pose",
     "body_to_world",
     "centred_workspace",
     "check_reachable",
     "cross2",
     "guide_positions",
+    "guide_positions_at",
     "limit_excess",
     "limit_value_jacobian",
     "limit_values",
@@ -112,9 +115,12 @@ def _xy(pose: Pose, g: StageGeometry) -> tuple[float, float]:
 
 def guide_positions(pose: Pose, g: StageGeometry = GEOMETRY) -> tuple[float, float]:
     """(x_P^B, y_Q^B) [m]: where the carriages sit on their guides (Eq. 11)."""
-    big_x, big_y = _xy(pose, g)
-    c = np.cos(pose.theta)
-    return big_x / c, big_y / c
+    return guide_positions_at(pose.x, pose.y, np.cos(pose.theta), g)
+
+
+def guide_positions_at(x, y, cos_theta, g: StageGeometry = GEOMETRY) -> tuple[Any, Any]:
+    """``guide_positions`` at x_O, y_O with cos theta given: X_O / C, Y_O / C."""
+    return (x - g.d_x) / cos_theta, (g.d_y - y) / cos_theta
 
 
 def tips_from_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> Tips:
@@ -131,8 +137,12 @@ def tips_from_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> Tips:
 
 def alpha_of_pose(pose: Pose, g: StageGeometry = GEOMETRY) -> float:
     """alpha = angle QPO, tan alpha = y_Q^B / x_P^B = Y_O / X_O (Eq. 11) [rad]."""
-    big_x, big_y = _xy(pose, g)
-    return np.arctan2(big_y, big_x)
+    return alpha_at(pose.x, pose.y, g)
+
+
+def alpha_at(x, y, g: StageGeometry = GEOMETRY) -> Any:
+    """``alpha_of_pose`` at x_O, y_O: atan2(Y_O, X_O)."""
+    return np.arctan2(g.d_y - y, x - g.d_x)
 
 
 def observe(tips: Tips, y_qb: float, g: StageGeometry = GEOMETRY) -> tuple[Pose, float]:

@@ -50,7 +50,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .geometry import Pose, alpha_of_pose, cross2, guide_positions, points_of_pose
+from .geometry import Pose, alpha_at, cross2, guide_positions_at, points_of_pose
 from .params import GEOMETRY, StageGeometry
 
 __all__ = [
@@ -90,8 +90,13 @@ def tip_map(pose: Pose, g: StageGeometry = GEOMETRY) -> tuple[np.ndarray, np.nda
 
 def _tip_terms(pose: Pose, g: StageGeometry):
     """The entries of Eq. 5 (``tip_map``): C^2, S C and b = (Y_O - X_O T, X_O + Y_O T)."""
-    c, s, t = np.cos(pose.theta), np.sin(pose.theta), np.tan(pose.theta)
-    big_x, big_y = pose.x - g.d_x, g.d_y - pose.y
+    th = pose.theta
+    return _tip_entries(pose.x, pose.y, np.cos(th), np.sin(th), np.tan(th), g)
+
+
+def _tip_entries(x, y, c, s, t, g: StageGeometry):
+    """``_tip_terms`` at x_O, y_O with C, S, T of theta given."""
+    big_x, big_y = x - g.d_x, g.d_y - y
     return c * c, s * c, big_y - big_x * t, big_x + big_y * t
 
 
@@ -105,8 +110,23 @@ class PassiveModel(Protocol):
         Eq. 11 (for the paper's 4-state fields, where alpha is a state of its own)."""
         ...
 
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
+        """The two entries of ``theta_gains`` at x_O, y_O, theta, with C = cos theta
+        given (the planner's roll-outs take the trigonometry once per stage)."""
+        ...
 
-class PaperModel:
+
+class _GainsFromTerms:
+    """``theta_gains`` as the array of ``gain_terms``: one copy of each model."""
+
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
+        raise NotImplementedError
+
+    def theta_gains(self, pose: Pose, alpha: float | None = None) -> np.ndarray:
+        return np.array(self.gain_terms(pose.x, pose.y, pose.theta, np.cos(pose.theta), alpha))
+
+
+class PaperModel(_GainsFromTerms):
     """Eq. 10/13 of the paper, with the signs reconstructed (module doc)."""
 
     name = "paper"
@@ -116,24 +136,27 @@ class PaperModel:
 
     def h_k1_k2(self, pose: Pose, alpha: float | None = None) -> tuple[float, float, float]:
         """H, K1, K2 of Eq. 10 [m]."""
+        return self._h_k1_k2(pose.x, pose.y, pose.theta, np.cos(pose.theta), alpha)
+
+    def _h_k1_k2(self, x, y, theta, c, alpha: float | None):
         g = self.g
-        a = alpha_of_pose(pose, g) if alpha is None else alpha
-        c = np.cos(pose.theta)
-        big_x, big_y = pose.x - g.d_x, g.d_y - pose.y
+        big_x, big_y = x - g.d_x, g.d_y - y
+        a = alpha_at(x, y, g) if alpha is None else alpha  # Eq. 11
         r = np.hypot(big_x, big_y)
         cx, cy = g.com_body
-        ca, sa = np.cos(a + pose.theta), np.sin(a + pose.theta)
+        ca, sa = np.cos(a + theta), np.sin(a + theta)
         h = 2 * g.inertia_c * c / g.mass + cx * (big_x - ca * r) + cy * (big_y - sa * r)
         k1 = big_y - 2 * cy * c + sa * r
         k2 = big_x - 2 * cx * c + ca * r
         return h, k1, k2
 
-    def theta_gains(self, pose: Pose, alpha: float | None = None) -> np.ndarray:
-        h, k1, k2 = self.h_k1_k2(pose, alpha)
-        return np.cos(pose.theta) / h * np.array([k1, k2])
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
+        h, k1, k2 = self._h_k1_k2(x, y, theta, cos_theta, alpha)
+        q = cos_theta / h
+        return q * k1, q * k2
 
 
-class PhysicalModel:
+class PhysicalModel(_GainsFromTerms):
     """Zero angular momentum about T (frictionless, from rest); see module doc.
 
     ``rho`` is the radius [m] weighting rotation against CoM translation:
@@ -146,15 +169,17 @@ class PhysicalModel:
         self.g = g
         self.rho2 = g.inertia_c / g.mass if rho is None else rho**2
 
-    def theta_gains(self, pose: Pose, alpha: float | None = None) -> np.ndarray:
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
         """thetadot = -(C - T) x (A u) / (rho^2 + |C - T|^2) (module doc), in {B}:
         T - O = P + Q - 2 O = R (x_P^B, y_Q^B) and C - O = R C_B (Eq. 1, 29), so
         C - T = R b with b = C_B - (x_P^B, y_Q^B) and |C - T| = |b|; the columns
         of A (Eq. 5) are cos th (-x_B, y_B), and x_B x y_B = -1 (mirrored {B}).
-        So (C - T) x A = -cos th (b_y, b_x)."""
-        x_pb, y_qb = guide_positions(pose, self.g)
-        bx, by = self.g.com_body[0] - x_pb, self.g.com_body[1] - y_qb
-        return np.cos(pose.theta) / (self.rho2 + bx * bx + by * by) * np.array([by, bx])
+        So (C - T) x A = -cos th (b_y, b_x). ``alpha`` is not used."""
+        g = self.g
+        x_pb, y_qb = guide_positions_at(x, y, cos_theta, g)  # Eq. 11
+        bx, by = g.com_body[0] - x_pb, g.com_body[1] - y_qb
+        q = cos_theta / (self.rho2 + bx * bx + by * by)
+        return q * by, q * bx
 
 
 def make_model(name: str, g: StageGeometry = GEOMETRY) -> PassiveModel:
@@ -188,9 +213,16 @@ def pose_rate(
 
 def _pose_rate_terms(model: PassiveModel, pose: Pose, u1, u2, alpha: float | None, g: StageGeometry):
     """``pose_rate``'s three entries, for u1, u2 given apart."""
-    gains = model.theta_gains(pose, alpha)
-    thetadot = gains[0] * u1 + gains[1] * u2
-    cc, sc, b0, b1 = _tip_terms(pose, g)  # A = [[cc, -sc], [sc, cc]], b (Eq. 5)
+    th = pose.theta
+    return _rate_entries(model, pose.x, pose.y, th, np.cos(th), np.sin(th), np.tan(th), u1, u2, alpha, g)
+
+
+def _rate_entries(model: PassiveModel, x, y, th, c, s, t, u1, u2, alpha: float | None, g: StageGeometry):
+    """``_pose_rate_terms`` at x_O, y_O, theta with C, S, T of theta given: the one
+    copy of Eq. 5 + the model's G_theta."""
+    g0, g1 = model.gain_terms(x, y, th, c, alpha)
+    thetadot = g0 * u1 + g1 * u2
+    cc, sc, b0, b1 = _tip_entries(x, y, c, s, t, g)  # A = [[cc, -sc], [sc, cc]], b (Eq. 5)
     return cc * u1 + -sc * u2 + b0 * thetadot, sc * u1 + cc * u2 + b1 * thetadot, thetadot
 
 
@@ -240,8 +272,9 @@ def _path_of_one(
     (the shooting planner's roll-outs, thousands of steps a plan)."""
     (u1, u2), half, sixth = u, h / 2, h / 6
 
-    def rate(x: Any, y: Any, th: Any) -> tuple[Any, Any, Any]:
-        return _pose_rate_terms(model, Pose(x, y, th), u1, u2, None, g)
+    def rate(x: float, y: float, th: float) -> tuple[Any, Any, Any]:
+        c, s, t = float(np.cos(th)), float(np.sin(th)), float(np.tan(th))
+        return _rate_entries(model, x, y, th, c, s, t, u1, u2, None, g)
 
     x, y, th = p
     path: list[Any] = [p]
