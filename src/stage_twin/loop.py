@@ -408,7 +408,7 @@ class _Window:
         self._end = 0  # rows pushed so far
         self.full = False
 
-    def push(self, row: np.ndarray) -> np.ndarray:
+    def push(self, row: tuple[float, float, float] | np.ndarray) -> np.ndarray:
         """Add ``row``; the mean of the window after it."""
         i = self._end % self.size
         self._rows[i] = self._rows[i + self.size] = row
@@ -448,8 +448,8 @@ def _drive(
 
     reason, outcome, converged, settle_since = "timeout", "timeout", False, math.nan
     target = config.target.as_array()
-    meas_pose = np.full(3, math.nan)
-    last_valid = np.full(3, math.nan)  # the last valid estimate (the final one if the run ends invalid)
+    tx, ty, tth = config.target.x, config.target.y, config.target.theta
+    last_valid = (math.nan, math.nan, math.nan)  # the last valid estimate (the final one if it ends invalid)
     window = max(1, round(config.hold_time / params.control_period))
     errs = _Window(window)  # the last hold_time of measured errors
     band = config.settle_band
@@ -471,8 +471,7 @@ def _drive(
             u = controller.update(estimate, t) if estimate.valid else hold
             status = controller.status
             pose, tips = estimate.pose, meas.tips
-            meas_pose = np.array((pose.x, pose.y, pose.theta))
-            err = target - meas_pose
+            err = (tx - pose.x, ty - pose.y, tth - pose.theta)  # target - measured pose
             row = rows[n_rows]  # in the order of SAMPLE_FIELDS
             row[: len(SAMPLE_FIELDS)] = (
                 t,
@@ -507,16 +506,15 @@ def _drive(
                     plant.step(hold)
                 continue
             invalid_ticks = 0
-            last_valid = meas_pose
-            mean_err = errs.push(err)
-            jump = np.abs(err - mean_err)
+            last_valid = (pose.x, pose.y, pose.theta)
+            m_x, m_y, m_theta = errs.push(err).tolist()  # the mean error over the window
             in_band = (
                 errs.full
-                and abs(mean_err[0]) < band[0]
-                and abs(mean_err[1]) < band[0]
-                and abs(mean_err[2]) < band[1]
-                and max(jump[0], jump[1]) < config.settle_jump[0]
-                and jump[2] < config.settle_jump[1]
+                and abs(m_x) < band[0]
+                and abs(m_y) < band[0]
+                and abs(m_theta) < band[1]
+                and max(abs(err[0] - m_x), abs(err[1] - m_y)) < config.settle_jump[0]
+                and abs(err[2] - m_theta) < config.settle_jump[1]
             )
             if not in_band:
                 settle_since = math.nan
@@ -547,7 +545,7 @@ def _drive(
     if converged:  # the measured pose, averaged like the settle test (else the last valid sample)
         meas_pose = target - errs.mean()
     else:
-        meas_pose = last_valid
+        meas_pose = np.array(last_valid)
     result = MoveResult(
         config=config,
         seed=seed,

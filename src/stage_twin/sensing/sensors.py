@@ -62,10 +62,12 @@ class Sensors:
         self.params = params or SensorParams()
         self.params.validate(geometry)
         self.rng = np.random.default_rng(seed)
-        self._noise = np.empty((0, 0))
-        """Standard normal draws of the next ticks, a row per tick (``_next_noise``)."""
+        self._encoder: list[list[float]] = []
+        """The two encoders' noise of the next ticks [m], a row per tick (``_next_noise``)."""
+        self._fiber = np.empty((0, 0))
+        """The fiber's oversampled noise of the next ticks [V], a row per tick."""
         self._fiber_extremes: list[tuple[float, float]] = []
-        """(min, max) of each row's fiber oversamples."""
+        """(min, max) of each row of ``_fiber``."""
         self._next = 0
         p = self.params
         self.lsb = 2 * p.adc_range / 2**p.adc_bits
@@ -101,34 +103,36 @@ class Sensors:
     def _quantise(self, x: float, step: float) -> float:
         return round(x / step) * step if step > 0 else x
 
-    def _next_noise(self) -> tuple[np.ndarray, tuple[float, float]]:
-        """This tick's draws: the two encoders' noise, then the fiber's
-        oversamples, and the oversamples' (min, max). Drawn ``NOISE_BLOCK``
-        ticks at a time: the same numbers as one draw per tick."""
-        if self._next == len(self._noise):
-            self._noise = self.rng.standard_normal((NOISE_BLOCK, 2 + self.params.fiber_oversampling))
-            fiber = self._noise[:, 2:]
-            self._fiber_extremes = list(zip(fiber.min(axis=1).tolist(), fiber.max(axis=1).tolist()))
+    def _next_noise(self) -> tuple[list[float], np.ndarray, tuple[float, float]]:
+        """This tick's noise: the two encoders' [m], the fiber's oversamples [V]
+        and their (min, max). Drawn ``NOISE_BLOCK`` ticks at a time (standard
+        normal draws of a row per tick: the encoders', then the fiber's) and
+        scaled by the noise levels: the same numbers as one draw per tick."""
+        if self._next == len(self._encoder):
+            p = self.params
+            z = self.rng.standard_normal((NOISE_BLOCK, 2 + p.fiber_oversampling))
+            self._encoder = (z[:, :2] * p.encoder_noise).tolist()
+            self._fiber = z[:, 2:] * p.fiber_noise
+            # fiber_noise >= 0: a row's extremes are those of its draws, scaled.
+            lo, hi = z[:, 2:].min(axis=1) * p.fiber_noise, z[:, 2:].max(axis=1) * p.fiber_noise
+            self._fiber_extremes = list(zip(lo.tolist(), hi.tolist()))
             self._next = 0
         i = self._next
         self._next += 1
-        return self._noise[i], self._fiber_extremes[i]
+        return self._encoder[i], self._fiber[i], self._fiber_extremes[i]
 
     def read(self, tips: Tips, y_qb: float) -> Measurement:
         """Sample the sensors for true tip positions and true y_Q^B [m]."""
         p = self.params
-        z, (z_lo, z_hi) = self._next_noise()
+        (e_x, e_y), v, (n_lo, n_hi) = self._next_noise()
         res = p.encoder_resolution
-        z_x, z_y = z[:2].tolist()
-        x_q = self._quantise(tips.x_q + p.encoder_noise * z_x, res)
-        y_p = self._quantise(tips.y_p + p.encoder_noise * z_y, res)
+        x_q = self._quantise(tips.x_q + e_x, res)
+        y_p = self._quantise(tips.y_p + e_y, res)
         v0 = self.voltage_of_distance(y_qb)
-        v = z[2:]  # the oversamples' voltages, computed in place
-        v *= p.fiber_noise
-        v += v0
-        # v rises with z (fiber_noise >= 0, and rounding keeps the order): its
-        # extremes are those of z, the same numbers as v.min() and v.max().
-        lo, hi = z_lo * p.fiber_noise + v0, z_hi * p.fiber_noise + v0
+        v += v0  # the oversamples' voltages, computed in place
+        # v rises with its noise (rounding keeps the order): its extremes are
+        # the noise's plus v0, the same numbers as v.min() and v.max().
+        lo, hi = n_lo + v0, n_hi + v0
         if not (lo >= -p.adc_range and hi < p.adc_range):
             raise SensorRangeError(
                 f"fiber-optic voltage {hi if hi >= p.adc_range else lo:.3f} V at y_Q^B = "
