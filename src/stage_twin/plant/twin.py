@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import xml.etree.ElementTree as ET
 from collections import deque
 from collections.abc import Callable
@@ -216,11 +217,13 @@ class Twin:
         try:
             self._q = {j: m.jnt_qposadr[name(m, obj.mjOBJ_JOINT, j)] for j in JOINTS}
             self._v = {j: m.jnt_dofadr[name(m, obj.mjOBJ_JOINT, j)] for j in JOINTS}
-            self._truth_q = [
-                int(self._q[j])
-                for j in ("stage_x", "stage_y", "stage_yaw", "pzt1_x", "pzt2_y", "guide_p", "guide_q")
-            ]
-            """qpos addresses of what ``truth`` reads, in its order."""
+            self._truth_q = operator.itemgetter(
+                *(
+                    int(self._q[j])
+                    for j in ("stage_x", "stage_y", "stage_yaw", "pzt1_x", "pzt2_y", "guide_p", "guide_q")
+                )
+            )
+            """Picks what ``truth`` reads out of qpos, in its order."""
             self._sites = [
                 (name(m, obj.mjOBJ_SITE, a), name(m, obj.mjOBJ_SITE, b))
                 for a, b in (("tip_q", "carriage_q_hinge"), ("tip_p", "carriage_p_hinge"))
@@ -261,6 +264,8 @@ class Twin:
         ]
         if min(ids) < 0:
             raise ModelError("model lacks a named element that stage-twin needs (see models/README.md)")
+        self._loop_tips, self._loop_hinges = (np.array(ends) for ends in zip(*self._sites))
+        """site ids of the loops' two ends (``loop_residual``), a row per loop."""
 
     def _apply_params(self) -> None:
         m, p = self.model, self.params
@@ -460,8 +465,7 @@ class Twin:
     def loop_residual(self) -> float:
         """Largest gap of the loop closures [m] (hinge point to carriage)."""
         x = self._site_xpos
-        (a, b), (c, e) = self._sites
-        gap_q, gap_p = x[a] - x[b], x[c] - x[e]
+        gap_q, gap_p = x[self._loop_tips] - x[self._loop_hinges]  # the q loop's gap, then the p loop's
         # sqrt(d . d): what np.linalg.norm computes, without its checks
         return math.sqrt(max(float(gap_q @ gap_q), float(gap_p @ gap_p)))
 
@@ -505,7 +509,7 @@ class Twin:
         if checked_at != d.time:  # the state changed since the last step's check
             residual = self.loop_residual()
         qpos = d.qpos.tolist()
-        x, y, theta, x_q, y_p, g_p, g_q = (qpos[i] for i in self._truth_q)
+        x, y, theta, x_q, y_p, g_p, g_q = self._truth_q(qpos)
         set_q, set_p = d.act.tolist()
         return TruthSample(
             pose=Pose(x, y, theta),
