@@ -684,6 +684,36 @@ def test_a_real_sigint_while_a_frame_crosses_loses_no_frame(tmp_path, monkeypatc
     assert temporal["/microscope/image"]["tick"] == [*range(0, 51, 3), 50]  # and the final frame
 
 
+def test_a_real_sigint_while_waiting_for_room_for_a_frame_keeps_that_frame(tmp_path, monkeypatch):
+    """A SIGINT lands while the recorder waits for the microscope's process to give a
+    frame back before it can hand over the next (here: with one frame in the works at
+    most, sent to this process at the 5th such wait). The tick's row is in the file
+    and so is its frame: the Ctrl-C waits for the frame to be handed over."""
+    from stage_twin.report import frames
+
+    monkeypatch.setattr(frames.Frames, "DEPTH", 1)
+    real = frames.Frames._receive
+    waits = [0]
+
+    def receive(self, timeout):
+        if timeout == self.WAIT_TIMEOUT:  # before close, only a submit waits this long
+            waits[0] += 1
+            if waits[0] == 5:
+                os.kill(os.getpid(), signal.SIGINT)
+        return real(self, timeout)
+
+    monkeypatch.setattr(frames.Frames, "_receive", receive)
+    path = tmp_path / "sigint_wait.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), max_time=3.0)
+    with pytest.raises(KeyboardInterrupt), RerunRecorder(path, microscope_every=3, flush_every=1000) as rec:
+        run_move(config, recorder=rec)
+    assert waits[0] >= 5
+    temporal, _static, _ = read_rrd(path)
+    last, _x = series(temporal, "/state/x_um")
+    assert temporal["/microscope/image"]["tick"] == list(range(0, last[-1] + 1, 3))
+    assert last[-1] % 3 == 0  # the interrupt came in a tick with a frame
+
+
 class _StopsTheMicroscope(RerunRecorder):
     def tick(self, sample, plant):
         super().tick(sample, plant)

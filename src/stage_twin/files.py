@@ -180,19 +180,27 @@ def write_json(path: Path, obj: Any, what: str = "output") -> Path:
     return atomic_write(path, dumps_json(obj) + "\n", what)
 
 
+_holding = False
+"""A ``deferred_interrupt`` block is running (an inner one then holds nothing of its own)."""
+
+
 @contextlib.contextmanager
 def deferred_interrupt() -> Iterator[None]:
     """Hold SIGINT (Ctrl-C) until the block is done, then raise the
     KeyboardInterrupt it would have raised: files rewritten together stay
-    consistent. A no-op outside the main thread."""
-    if threading.current_thread() is not threading.main_thread():
+    consistent. A no-op outside the main thread, and inside another such
+    block (the outermost raises, at its end)."""
+    global _holding
+    if _holding or threading.current_thread() is not threading.main_thread():
         yield
         return
     pending: list[Any] = []
     previous = signal.signal(signal.SIGINT, lambda sig, frame: pending.append(sig))
+    _holding = True
     try:
         yield
     finally:
+        _holding = False
         signal.signal(signal.SIGINT, previous)
     if pending:
         raise KeyboardInterrupt

@@ -68,7 +68,7 @@ import numpy as np
 
 from ..controllers.base import Status
 from ..controllers.registry import entry
-from ..files import OutputError, check_output_dir, check_writable_target, dumps_json
+from ..files import OutputError, check_output_dir, check_writable_target, deferred_interrupt, dumps_json
 from ..geometry import Pose, alpha_of_pose
 from ..loop import SAMPLE_FIELDS
 from ..params import ParameterError
@@ -400,6 +400,14 @@ class RerunRecorder:
         )
 
     def tick(self, sample: dict[str, float], status: Status) -> None:
+        if self._microscope_enabled and self.microscope_every > 0 and self._tick % self.microscope_every == 0:
+            # A Ctrl-C leaves the tick's row with its frame handed over, or neither.
+            with deferred_interrupt():
+                self._tick_row(sample, status)
+        else:
+            self._tick_row(sample, status)
+
+    def _tick_row(self, sample: dict[str, float], status: Status) -> None:
         s = sample
         i = self._tick
         self._tick = i + 1
