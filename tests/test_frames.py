@@ -82,23 +82,3 @@ os._exit(0)
     # (gone, or a zombie for init to reap).
     stat = Path(f"/proc/{int(done.stdout)}/stat")
     assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
-
-
-def test_the_microscope_process_runs_below_the_command():
-    """The process draws at a niceness ``NICE`` over the command's (at most 19), so
-    its threads take what the physics leaves of the cores."""
-    import os
-
-    from stage_twin.plant.twin import Twin
-    from stage_twin.report import frames
-
-    twin = Twin()
-    background = Frames(ScopeSpec(twin.model, 64, None, 0, None, 90), background=True)
-    try:
-        background.submit(0, 0.0, Pose(0.0, 0.0, 0.0), twin.data, None, Pose(0.0, 0.0, 0.0))
-        assert [f.error for f in background.collect(wait=True)] == [None]
-        assert background._child is not None
-        child = os.getpriority(os.PRIO_PROCESS, background._child.proc.pid)
-        assert child == min(os.getpriority(os.PRIO_PROCESS, 0) + frames.NICE, 19)
-    finally:
-        background.close()

@@ -19,8 +19,7 @@ its own and ignores SIGINT, and the recorder holds a Ctrl-C back while a frame
 crosses the socket: after a Ctrl-C it still receives, and logs, every frame it
 handed over. The child reads its requests on a thread of its own, so neither end
 waits on the other with both directions of the socket full, and measures, encodes and
-sends each frame on another while its main thread draws the next, at a lower
-priority than the command (``NICE``).
+sends each frame on another while its main thread draws the next.
 """
 
 from __future__ import annotations
@@ -169,12 +168,6 @@ class _Taker:
 
 
 # -- the child process ------------------------------------------------------------------
-NICE = 10
-"""The child's niceness over the command's: its two threads (drawing, measuring) take
-the cores the physics leaves, not the physics' own (on two cores, without it, the
-command's main thread waited up to 9 % of an 8 s recorded move to run)."""
-
-
 def _serve(conn: Connection) -> None:
     """The child's loop: ("open", camera, seed, jpeg_quality) starts a recording,
     ("frame", task...) -> a Frame, ("exit",) ends. A thread of its own reads the
@@ -247,8 +240,6 @@ def _finish_and_send(drawn: queue.SimpleQueue[Any], conn: Connection) -> None:
 
 def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (it has a process group of its own, too)
-    with contextlib.suppress(OSError):
-        os.nice(NICE)
     import stage_twin  # noqa: F401  (MUJOCO_GL before mujoco)
 
     with contextlib.closing(Connection(int(argv[0]))) as conn, contextlib.suppress(OSError):
