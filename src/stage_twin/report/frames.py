@@ -18,8 +18,7 @@ end of its socket, should the process die). The child runs in a process group of
 its own and ignores SIGINT, and the recorder holds a Ctrl-C back while a frame
 crosses the socket: after a Ctrl-C it still receives, and logs, every frame it
 handed over. The child reads its requests on a thread of its own, so neither end
-waits on the other with both directions of the socket full, and measures, encodes and
-sends each frame on another while its main thread draws the next.
+waits on the other with both directions of the socket full.
 """
 
 from __future__ import annotations
@@ -94,16 +93,6 @@ def encode_image(img: np.ndarray, quality: int) -> bytes | np.ndarray:
     return out.getvalue()
 
 
-class _Drawn(NamedTuple):
-    """A frame drawn, not yet measured (``_Taker.draw``)."""
-
-    tick: int
-    time: float
-    pose: Pose
-    image: np.ndarray
-    reference: Pose
-
-
 class _Taker:
     """Takes frames of one recording in order (its Microscope made at the first, or
     ``reuse``d: a Microscope of the same ``ScopeSpec.camera``, reseeded).
@@ -124,15 +113,8 @@ class _Taker:
             reuse.close()
 
     def take(self, tick: int, time: float, pose: Pose, state: Any, rng: Any, reference: Pose) -> Frame:
-        return self.finish(self.draw(tick, time, pose, state, rng, reference))
-
-    def draw(
-        self, tick: int, time: float, pose: Pose, state: Any, rng: Any, reference: Pose
-    ) -> _Drawn | Frame:
-        """A frame's image (``Microscope.render``: what needs the renderer, so on its
-        thread), to ``finish``; or the Frame of the error it raised."""
         try:
-            from ..sensing.microscope import Microscope, scene_data
+            from ..sensing.microscope import Microscope, scene_data, stage_point_pixel
 
             if self._scope is None:
                 camera = pickle.loads(self.camera) if isinstance(self.camera, bytes) else self.camera
@@ -140,22 +122,7 @@ class _Taker:
                 self._scope = Microscope(model, px, params=params, seed=self.seed, roi=roi)
                 self._model = model
             self._data = scene_data(self._model, state, self._data)
-            img = self._scope.render(self._data, rng)
-            self._scope.reference_markers  # noqa: B018 (its image is drawn here, once, if not yet)
-            return _Drawn(tick, time, pose, img, reference)
-        except Exception as exc:
-            return Frame(tick, time, pose, error=exc)
-
-    def finish(self, drawn: _Drawn | Frame) -> Frame:
-        """The frame of a ``draw``: measured (``Microscope.measure_image``) and encoded."""
-        if isinstance(drawn, Frame):
-            return drawn
-        tick, time, pose, img, reference = drawn
-        try:
-            from ..sensing.microscope import stage_point_pixel
-
-            assert self._scope is not None
-            meas = self._scope.measure_image(img, reference)
+            meas, img = self._scope.measure(self._data, rng, reference)
             image = encode_image(img, self.jpeg_quality)
             return Frame(tick, time, pose, meas, image, stage_point_pixel(self._scope.camera, pose))
         except Exception as exc:
@@ -172,10 +139,7 @@ def _serve(conn: Connection) -> None:
     """The child's loop: ("open", camera, seed, jpeg_quality) starts a recording,
     ("frame", task...) -> a Frame, ("exit",) ends. A thread of its own reads the
     requests as they come, so the parent's sends never wait on this process's
-    replies (both directions of the socket full would block both sides). This
-    thread draws each frame (``_Taker.draw``: the renderer's thread) and a third
-    measures, encodes and sends them, in order (``_finish_and_send``), so the next
-    frame is drawn while the last is measured (mostly outside the GIL, both)."""
+    replies (both directions of the socket full would block both sides)."""
     requests: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
 
     def read() -> None:
@@ -189,53 +153,26 @@ def _serve(conn: Connection) -> None:
             requests.put(("exit",))
 
     threading.Thread(target=read, name="requests", daemon=True).start()
-    drawn: queue.SimpleQueue[Any] = queue.SimpleQueue()
-    finisher = threading.Thread(target=_finish_and_send, args=(drawn, conn), name="frames", daemon=True)
-    finisher.start()
     taker: _Taker | None = None
     try:
         while True:
             msg = requests.get()
             if msg[0] == "frame":
                 assert taker is not None
-                drawn.put((taker, taker.draw(*msg[1:])))
+                frame = taker.take(*msg[1:])
+                try:
+                    conn.send(frame)
+                except (pickle.PicklingError, TypeError, AttributeError):  # an error that won't pickle
+                    error = RuntimeError(f"{type(frame.error).__name__}: {frame.error}")
+                    conn.send(frame._replace(error=error))
             elif msg[0] == "open":
-                # Every frame of the last recording finished before its Microscope is
-                # reseeded for the next (so far always true: a recording leaves a child
-                # idle only with no frame in the works).
-                done = threading.Event()
-                drawn.put(done)
-                while not done.wait(0.1) and finisher.is_alive():
-                    pass
                 _, camera, seed, quality = msg
                 taker = _Taker(camera, seed, quality, reuse=taker)
             else:  # "exit"
                 return
     finally:
-        drawn.put(None)
-        finisher.join()
         if taker is not None:
             taker.close()
-
-
-def _finish_and_send(drawn: queue.SimpleQueue[Any], conn: Connection) -> None:
-    """The child's frames thread: each (taker, drawn frame) ``finish``ed and sent, in
-    order; an Event is set when reached, None ends. Ends quietly if the parent is
-    gone (a closed socket)."""
-    while (item := drawn.get()) is not None:
-        if isinstance(item, threading.Event):
-            item.set()
-            continue
-        taker, frame = item
-        frame = taker.finish(frame)
-        try:
-            try:
-                conn.send(frame)
-            except (pickle.PicklingError, TypeError, AttributeError):  # an error that won't pickle
-                error = RuntimeError(f"{type(frame.error).__name__}: {frame.error}")
-                conn.send(frame._replace(error=error))
-        except OSError:  # the command is gone while a frame was sent; nobody to tell
-            return
 
 
 def main(argv: list[str]) -> int:
