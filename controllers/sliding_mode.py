@@ -184,12 +184,14 @@ class SlidingModeController:
             w2 = self._w2
             k_sld = Gains.value(self.gains.sld, s2 / MM) * MM
             if step == 2:
-                u1 = (-k_sld * _sign(s2) - w2 @ f @ c) / (w2 @ f @ n)
+                s2_rate = w2 @ f  # ds2/dt per unit u (Eq. 24)
+                u1 = (-k_sld * _sign(s2) - s2_rate @ c) / (s2_rate @ n)
             else:
                 hold_line = -math.copysign(1.0, w2 @ f[:, 1])
                 c[1] += hold_line * k_sld * _sign(s2)
                 k_trl = Gains.value(self.gains.trl, s3 / MM) * MM
-                u1 = (k_trl * _sign(s3) - _E1 @ f @ c) / (_E1 @ f @ n)
+                x_rate = f[0]  # dx/dt per unit u, whose e_x step 3 drives (Eq. 27)
+                u1 = (k_trl * _sign(s3) - x_rate @ c) / (x_rate @ n)
             u = u1 * n + c
         peak = max(map(abs, u.tolist()))
         return u * (self.max_speed / peak) if peak > self.max_speed else u
@@ -198,10 +200,6 @@ class SlidingModeController:
 def _sign(x: float) -> float:
     """sgn(x) as ``np.sign`` gives it for a float (0 at 0, NaN at NaN)."""
     return 1.0 if x > 0 else -1.0 if x < 0 else 0.0 if x == 0 else x
-
-
-_E1 = np.array([1.0, 0.0, 0.0])
-"""Picks e_x out of the pose rate (step 3, Eq. 27)."""
 
 
 def _build(config: SlidingModeConfig, context: Context) -> SlidingModeController:

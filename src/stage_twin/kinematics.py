@@ -228,9 +228,11 @@ def _rate_entries(model: PassiveModel, x, y, th, c, s, t, u1, u2, alpha: float |
 
 def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> np.ndarray:
     """F (3x2): [xdot_O, ydot_O, thetadot] = F u, i.e. [[A + b G_theta], [G_theta]]
-    with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m]."""
-    g0, g1 = model.theta_gains(pose).tolist()
-    cc, sc, b0, b1 = _tip_terms(pose, g)  # A = [[cc, -sc], [sc, cc]], b (Eq. 5)
+    with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m], at one pose."""
+    x, y, th = pose.x, pose.y, pose.theta
+    c = float(np.cos(th))  # the trigonometry once (the loop's controllers call this every tick)
+    g0, g1 = model.gain_terms(x, y, th, c)
+    cc, sc, b0, b1 = _tip_entries(x, y, c, float(np.sin(th)), float(np.tan(th)), g)  # A, b (Eq. 5)
     return np.array([[cc + b0 * g0, -sc + b0 * g1], [sc + b1 * g0, cc + b1 * g1], [g0, g1]])
 
 

@@ -408,13 +408,12 @@ class _Window:
         self._end = 0  # rows pushed so far
         self.full = False
 
-    def push(self, row: tuple[float, float, float] | np.ndarray) -> np.ndarray:
-        """Add ``row``; the mean of the window after it."""
+    def push(self, row: tuple[float, float, float] | np.ndarray) -> None:
+        """Add ``row``."""
         i = self._end % self.size
         self._rows[i] = self._rows[i + self.size] = row
         self._end += 1
         self.full = self._end >= self.size
-        return self.mean()
 
     def mean(self) -> np.ndarray:
         n = min(self._end, self.size)
@@ -452,7 +451,8 @@ def _drive(
     last_valid = (math.nan, math.nan, math.nan)  # the last valid estimate (the final one if it ends invalid)
     window = max(1, round(config.hold_time / params.control_period))
     errs = _Window(window)  # the last hold_time of measured errors
-    band = config.settle_band
+    band, jump = config.settle_band, config.settle_jump
+    near_band = (2 * (band[0] + jump[0]), 2 * (band[1] + jump[1]))  # twice: safe of rounding
     invalid_ticks, fault_ticks = 0, max(1, round(config.fault_timeout / params.control_period))
     hold = np.zeros(2)
     t0 = 0.0
@@ -507,15 +507,20 @@ def _drive(
                 continue
             invalid_ticks = 0
             last_valid = (pose.x, pose.y, pose.theta)
-            m_x, m_y, m_theta = errs.push(err).tolist()  # the mean error over the window
-            in_band = (
-                errs.full
-                and abs(m_x) < band[0]
-                and abs(m_y) < band[0]
-                and abs(m_theta) < band[1]
-                and max(abs(err[0] - m_x), abs(err[1] - m_y)) < config.settle_jump[0]
-                and abs(err[2] - m_theta) < config.settle_jump[1]
-            )
+            errs.push(err)
+            # A latest error beyond near_band fails the test (|e| <= |mean| + |e - mean|):
+            # the window's mean is taken only within it.
+            near = max(abs(err[0]), abs(err[1])) < near_band[0] and abs(err[2]) < near_band[1]
+            in_band = errs.full and near
+            if in_band:
+                m_x, m_y, m_theta = errs.mean().tolist()  # the mean error over the window
+                in_band = (
+                    abs(m_x) < band[0]
+                    and abs(m_y) < band[0]
+                    and abs(m_theta) < band[1]
+                    and max(abs(err[0] - m_x), abs(err[1] - m_y)) < jump[0]
+                    and abs(err[2] - m_theta) < jump[1]
+                )
             if not in_band:
                 settle_since = math.nan
             elif math.isnan(settle_since):

@@ -264,8 +264,8 @@ class Twin:
         ]
         if min(ids) < 0:
             raise ModelError("model lacks a named element that stage-twin needs (see models/README.md)")
-        self._loop_tips, self._loop_hinges = (np.array(ends) for ends in zip(*self._sites))
-        """site ids of the loops' two ends (``loop_residual``), a row per loop."""
+        (self._q_tip, self._q_hinge), (self._p_tip, self._p_hinge) = self._sites
+        """site ids of the two loops' ends (``loop_residual``)."""
 
     def _apply_params(self) -> None:
         m, p = self.model, self.params
@@ -465,9 +465,9 @@ class Twin:
     def loop_residual(self) -> float:
         """Largest gap of the loop closures [m] (hinge point to carriage)."""
         x = self._site_xpos
-        gap_q, gap_p = x[self._loop_tips] - x[self._loop_hinges]  # the q loop's gap, then the p loop's
+        gap_q, gap_p = x[self._q_tip] - x[self._q_hinge], x[self._p_tip] - x[self._p_hinge]
         # sqrt(d . d): what np.linalg.norm computes, without its checks
-        return math.sqrt(max(float(gap_q @ gap_q), float(gap_p @ gap_p)))
+        return math.sqrt(max(np.dot(gap_q, gap_q), np.dot(gap_p, gap_p)))
 
     def tip_positions(self) -> np.ndarray:
         """[x_Q, y_P]: the PZT slider positions [m]."""
