@@ -743,6 +743,21 @@ def section_ceiling(rep: Report) -> float:
     return ceiling
 
 
+def schedule_bound(out: Path, workers: int = 2) -> float:
+    """The efficiency the cases of a finished sweep in ``out`` allow on ``workers``:
+    their summed wall time (each row's ``wall_time_s``) over ``workers`` x the
+    makespan of handing them out in case order to the first free worker, as the
+    sweep does. Below 1 when a long case runs alone at the end; no start-up or
+    maps in it."""
+    from stage_twin.study.sweep import load_sweep
+
+    walls = [row["wall_time_s"] for row in load_sweep(out)]  # in case order
+    free = [0.0] * workers
+    for w in walls:
+        free[free.index(min(free))] += w
+    return sum(walls) / (workers * max(free))
+
+
 def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
     print(
         "\n== parallel: wall time of fresh processes, serial (--workers 1) and with 2 workers, fresh "
@@ -776,8 +791,10 @@ def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
         )
     ceiling = section_ceiling(rep)
     walls: dict[tuple[str, int], float] = {}
+    outs: dict[tuple[str, int], Path] = {}
     for name, args, ok in jobs:
         w = int(args[args.index("--workers") + 1])
+        outs[(name, w)] = Path(args[args.index("--out") + 1])
         load = os.getloadavg()[0]
         child = run_child(cli(*args), tmp, tmp / f"parallel_{len(walls)}.log")
         walls[(name, w)] = math.nan if failed(child, ok) else child.wall
@@ -786,13 +803,17 @@ def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
         if w == 2:
             serial, par = walls[(name, 1)], walls[(name, 2)]
             efficiency = serial / (2 * par)
+            note = f"{efficiency / ceiling:.2f} of the two-process ceiling"
+            if args[0] == "sweep" and not math.isnan(serial):
+                bound = schedule_bound(outs[(name, 1)])
+                note += f"; the cases' schedule allows {bound:.3f} (the serial run's case times)"
             rep.add(
                 Figure(
                     "parallel",
                     f"  parallel efficiency, {name}",
                     efficiency,
                     "serial / (2 x 2 workers)",
-                    note=f"{efficiency / ceiling:.2f} of the two-process ceiling",
+                    note=note,
                 )
             )
 

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -47,3 +49,22 @@ def test_speed_quick_physics_prints_finite_positive_figures(tmp_path: Path) -> N
         printed = float(row.strip()[len(f["name"]) :].split()[0].replace(",", ""))
         assert math.isfinite(printed) and printed > 0
         assert math.isclose(printed, f["value"], rel_tol=0.01), (row, f)
+
+
+def test_schedule_bound_hands_cases_out_in_order_to_the_first_free_worker(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import speed
+
+    # Case 2 (4 s) goes to worker 0 at 1 s, case 3 (1 s) to worker 1 at 2 s: makespan 5 s.
+    for case_id, wall in enumerate([1.0, 2.0, 4.0, 1.0]):
+        pq.write_table(
+            pa.Table.from_pylist([{"case_id": case_id, "wall_time_s": wall}]),
+            tmp_path / f"part-{case_id:06d}.parquet",
+        )
+    assert speed.schedule_bound(tmp_path) == 8.0 / (2 * 5.0)
+    assert speed.schedule_bound(tmp_path, workers=1) == 1.0
