@@ -245,3 +245,34 @@ def test_spec_validates_targets_and_controllers():
     with pytest.raises(ParameterError, match="angular range"):
         SweepSpec(name="x", targets=((0.0, 0.0, 40.0),)).validate()
     assert Path
+
+
+def test_the_worker_server_imports_the_loop_before_any_worker_asks(tmp_path):
+    """``start_worker_server``: the fork server loads MuJoCo (the loop) itself, so
+    its workers start with it; the default fork server does not."""
+    import subprocess
+    import sys
+
+    probe = """
+import sys, time
+from multiprocessing import forkserver
+from stage_twin.study.experiments import start_worker_server
+if sys.argv[1] == "early":
+    start_worker_server()
+else:
+    forkserver.ensure_running()
+pid = forkserver._forkserver._forkserver_pid
+deadline = time.monotonic() + float(sys.argv[2])
+while not (loaded := "libmujoco" in open(f"/proc/{pid}/maps").read()) and time.monotonic() < deadline:
+    time.sleep(0.05)
+print(loaded)
+"""
+    for mode, wait, expected in (("early", 60, "True"), ("default", 2, "False")):
+        run = subprocess.run(
+            [sys.executable, "-c", probe, mode, str(wait)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=tmp_path,
+        )
+        assert run.stdout.strip() == expected, (mode, run.stderr)

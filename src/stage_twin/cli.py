@@ -806,6 +806,17 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     spec = _sweep_spec(args)
     out = args.out or Path("runs") / "sweep" / spec.name
     n = len(build_cases(spec))
+    if args.executor == "process":
+        from .study.experiments import start_worker_server
+
+        start_worker_server()  # the workers' imports go on beside this process's
+    if spec.parameters and not args.no_maps:
+        import threading
+
+        from .report.figures import _pyplot
+
+        # The maps' matplotlib (~0.4 s to import) is imported while the cases run.
+        threading.Thread(target=_pyplot, name="import matplotlib").start()
     workers = min(args.workers, n)
     print(
         f"sweep {spec.name!r}: {n} case(s) on {workers} {args.executor} worker(s), results in {out}/",

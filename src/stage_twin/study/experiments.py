@@ -231,6 +231,22 @@ def ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+WORKER_MODULES = ("stage_twin.study.sweep",)
+"""What a worker imports to run a trial or a sweep case (the loop, MuJoCo,
+the controllers): imported once in the fork server (``start_worker_server``)."""
+
+
+def start_worker_server() -> None:
+    """Start the fork server of ``worker_pool`` now, with ``WORKER_MODULES``
+    imported in it while this process goes on, so that its workers start with
+    them loaded (a command calls this first thing; a pool made later uses it)."""
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(["__main__", *WORKER_MODULES])
+    forkserver.ensure_running()
+
+
 def worker_pool(workers: int) -> cf.ProcessPoolExecutor:
     """A pool of ``workers`` processes started by a fork server: each is a fresh
     process, not a fork of this one (a forked copy of a process that has already
