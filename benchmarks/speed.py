@@ -1,6 +1,6 @@
 """Benchmark: speed of the twin, the closed loop, the planner, parallel runs, memory and recordings.
 
-    python benchmarks/speed.py                     # every section (about 5 minutes on two cores)
+    python benchmarks/speed.py                     # every section (about 3.5 minutes on two cores)
     python benchmarks/speed.py --quick             # smoke run: short cases, no Table II / sweep timings
     python benchmarks/speed.py --only loop         # one section (or several)
     python benchmarks/speed.py --json speed.json   # also write the figures
@@ -33,7 +33,8 @@ control tick):
   (``SWEEP_MOVES``) with 1 and 2 workers, each a fresh process
   (fresh ``--out`` in a temporary folder), and the parallel efficiency
   serial / (2 x parallel); first the machine's own ceiling for it: the speed
-  of each of two bare ``mj_step`` processes stepping at once over one alone.
+  of each of two bare ``mj_step`` processes stepping at once over one alone;
+  for a sweep also what its cases allow (``schedule_bound``).
 
 A benchmark prints numbers; it asserts nothing about speed. The machine may be
 shared: compare the ratios measured side by side in one run, and read the
