@@ -276,3 +276,30 @@ print(loaded)
             cwd=tmp_path,
         )
         assert run.stdout.strip() == expected, (mode, run.stderr)
+
+
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+def test_the_maps_matplotlib_imported_meanwhile_fails_quietly_and_the_maps_still_come(
+    tmp_path, capsys, monkeypatch
+):
+    """The sweep command imports matplotlib on a thread while the cases run; if
+    that fails, nothing is printed from the thread and the maps import it again."""
+    import stage_twin.report.figures as figures
+
+    real, calls = figures._pyplot, []
+
+    def first_fails():
+        calls.append(1)
+        if len(calls) == 1:
+            raise ImportError("no matplotlib on this thread")
+        return real()
+
+    monkeypatch.setattr(figures, "_pyplot", first_fails)
+    out = tmp_path / "out"
+    argv = ["sweep", "exp1", "--param", "friction.stage_base_mu=0.05,0.5", "--max-time", "1.5"]
+    assert main([*argv, "--executor", "serial", "--out", str(out)]) == 1  # too short to settle
+    assert len(calls) >= 2
+    assert (
+        "Exception in thread" not in capsys.readouterr().err
+    )  # (pytest turns it into a warning: an error here)
+    assert any(out.glob("map_*.png"))

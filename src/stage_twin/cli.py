@@ -796,6 +796,20 @@ def _executor(args: argparse.Namespace, n_cases: int) -> contextlib.AbstractCont
     return dask()
 
 
+def _import_matplotlib_meanwhile() -> None:
+    """Import matplotlib for the maps (~0.4 s) on a thread while this one goes on;
+    a failure shows when the maps are drawn."""
+    import threading
+
+    from .report.figures import _pyplot
+
+    def load() -> None:
+        with contextlib.suppress(Exception):
+            _pyplot()
+
+    threading.Thread(target=load, name="import matplotlib").start()
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -811,12 +825,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
         start_worker_server()  # the workers' imports go on beside this process's
     if spec.parameters and not args.no_maps:
-        import threading
-
-        from .report.figures import _pyplot
-
-        # The maps' matplotlib (~0.4 s to import) is imported while the cases run.
-        threading.Thread(target=_pyplot, name="import matplotlib").start()
+        _import_matplotlib_meanwhile()  # while the cases run
     workers = min(args.workers, n)
     print(
         f"sweep {spec.name!r}: {n} case(s) on {workers} {args.executor} worker(s), results in {out}/",
