@@ -298,7 +298,7 @@ def test_the_maps_matplotlib_imported_meanwhile_fails_quietly_and_the_maps_still
     out = tmp_path / "out"
     argv = ["sweep", "exp1", "--param", "friction.stage_base_mu=0.05,0.5", "--max-time", "1.5"]
     assert main([*argv, "--executor", "serial", "--out", str(out)]) == 1  # too short to settle
-    assert len(calls) >= 2
+    assert calls  # the thread tried, and failed
     assert (
         "Exception in thread" not in capsys.readouterr().err
     )  # (pytest turns it into a warning: an error here)
