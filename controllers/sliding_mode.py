@@ -177,7 +177,8 @@ class SlidingModeController:
         g0, g1 = f[2].tolist()
         k_rot = Gains.value(self.gains.rot, s1) * MM
         if step == 1:
-            u = np.full(2, math.copysign(1.0, g0 + g1) * k_rot * _sign(s1))
+            speed = math.copysign(1.0, g0 + g1) * k_rot * _sign(s1)
+            u = np.array([speed, speed])  # sigma1 k_rot sgn(s1) [1, 1] (Eq. 21)
         else:
             n = np.array([1.0, -g0 / g1])
             c = np.array([0.0, math.copysign(1.0, g1) * k_rot * _sign(s1)])
