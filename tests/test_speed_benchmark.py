@@ -60,11 +60,19 @@ def test_schedule_bound_hands_cases_out_in_order_to_the_first_free_worker(
     monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     import speed
 
-    # Case 2 (4 s) goes to worker 0 at 1 s, case 3 (1 s) to worker 1 at 2 s: makespan 5 s.
-    for case_id, wall in enumerate([1.0, 2.0, 4.0, 1.0]):
-        pq.write_table(
-            pa.Table.from_pylist([{"case_id": case_id, "wall_time_s": wall}]),
-            tmp_path / f"part-{case_id:06d}.parquet",
-        )
-    assert speed.schedule_bound(tmp_path) == 8.0 / (2 * 5.0)
-    assert speed.schedule_bound(tmp_path, workers=1) == 1.0
+    def sweep(walls: list[float]) -> Path:
+        folder = tmp_path / "_".join(map(str, walls))
+        folder.mkdir()
+        for case_id, wall in enumerate(walls):
+            pq.write_table(
+                pa.Table.from_pylist([{"case_id": case_id, "wall_time_s": wall}]),
+                folder / f"part-{case_id:06d}.parquet",
+            )
+        return folder
+
+    # Case 2 (4 s) goes to worker 0 at 1 s, case 3 to worker 1 at 2 s: makespan 5 s
+    # (longest first would give 4 s).
+    assert speed.schedule_bound(sweep([1.0, 2.0, 4.0, 1.0])) == 8.0 / (2 * 5.0)
+    # Cases 1-3 all go to worker 1 while worker 0 runs case 0: makespan 3 s (in turn: 4 s).
+    assert speed.schedule_bound(sweep([3.0, 1.0, 1.0, 1.0])) == 1.0
+    assert speed.schedule_bound(sweep([1.0, 2.0, 4.0, 1.0, 5.0]), workers=1) == 1.0

@@ -285,6 +285,7 @@ def test_the_maps_matplotlib_imported_meanwhile_fails_quietly_and_the_maps_still
     """The sweep command imports matplotlib on a thread while the cases run; if
     that fails, nothing is printed from the thread and the maps import it again."""
     import stage_twin.report.figures as figures
+    import stage_twin.report.maps  # noqa: F401  (imported first: it keeps the real _pyplot)
 
     real, calls = figures._pyplot, []
 
@@ -303,3 +304,26 @@ def test_the_maps_matplotlib_imported_meanwhile_fails_quietly_and_the_maps_still
         "Exception in thread" not in capsys.readouterr().err
     )  # (pytest turns it into a warning: an error here)
     assert any(out.glob("map_*.png"))
+
+
+def test_a_ctrl_c_while_the_worker_server_imports_is_not_its_traceback(tmp_path):
+    """The fork server ignores SIGINT from its start (before, a Ctrl-C during its
+    imports printed a KeyboardInterrupt traceback from it and killed it)."""
+    import subprocess
+    import sys
+
+    probe = """
+import os, signal, time
+from multiprocessing import forkserver
+from stage_twin.study.experiments import start_worker_server
+start_worker_server()
+pid = forkserver._forkserver._forkserver_pid
+time.sleep(0.05)
+os.kill(pid, signal.SIGINT)  # while it imports the loop
+time.sleep(1.5)
+print("dead" if open(f"/proc/{pid}/stat").read().split()[2] == "Z" else "alive")
+"""
+    run = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert run.stdout.strip() == "alive" and "Traceback" not in run.stderr, run.stderr

@@ -807,7 +807,7 @@ def _import_matplotlib_meanwhile() -> None:
         with contextlib.suppress(Exception):
             _pyplot()
 
-    threading.Thread(target=load, name="import matplotlib").start()
+    threading.Thread(target=load, name="import matplotlib", daemon=True).start()  # an exit does not wait
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:

@@ -228,7 +228,8 @@ def _rate_entries(model: PassiveModel, x, y, th, c, s, t, u1, u2, alpha: float |
 
 def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> np.ndarray:
     """F (3x2): [xdot_O, ydot_O, thetadot] = F u, i.e. [[A + b G_theta], [G_theta]]
-    with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m], at one pose."""
+    with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m], at one
+    pose of floats (for a batch: ``tip_map`` and ``PassiveModel.theta_gains``)."""
     x, y, th = pose.x, pose.y, pose.theta
     c = float(np.cos(th))  # the trigonometry once (the loop's controllers call this every tick)
     g0, g1 = model.gain_terms(x, y, th, c)

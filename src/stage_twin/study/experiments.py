@@ -239,12 +239,19 @@ the controllers): imported once in the fork server (``start_worker_server``)."""
 def start_worker_server() -> None:
     """Start the fork server of ``worker_pool`` now, with ``WORKER_MODULES``
     imported in it while this process goes on, so that its workers start with
-    them loaded (a command calls this first thing; a pool made later uses it)."""
+    them loaded (a command calls this first thing, on its main thread; a pool
+    made later uses it). The server is started ignoring Ctrl-C, as its workers
+    do (``ignore_sigint``): an early Ctrl-C is the command's, not a traceback
+    from the server's imports."""
     import multiprocessing
     from multiprocessing import forkserver
 
     multiprocessing.get_context("forkserver").set_forkserver_preload(["__main__", *WORKER_MODULES])
-    forkserver.ensure_running()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the server
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def worker_pool(workers: int) -> cf.ProcessPoolExecutor:
