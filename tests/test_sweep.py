@@ -327,3 +327,49 @@ print("dead" if open(f"/proc/{pid}/stat").read().split()[2] == "Z" else "alive")
         [sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, cwd=tmp_path
     )
     assert run.stdout.strip() == "alive" and "Traceback" not in run.stderr, run.stderr
+
+
+class _CtrlCAtSecondSubmit(cf.ThreadPoolExecutor):
+    """A pool that gets a real SIGINT while the second task is handed to it,
+    once the first is running (as a Ctrl-C can land inside a worker's start)."""
+
+    def submit(self, *args, **kwargs):
+        import os
+        import signal
+        import time
+
+        self.calls = getattr(self, "calls", [])
+        if len(self.calls) == 1:
+            while not (self.calls[0].running() or self.calls[0].done()):
+                time.sleep(0.001)
+            os.kill(os.getpid(), signal.SIGINT)
+        self.calls.append(super().submit(*args, **kwargs))
+        return self.calls[-1]
+
+
+def test_a_ctrl_c_while_cases_are_handed_out_is_taken_after_and_keeps_them(tmp_path):
+    """Held until the cases are handed over, then taken as at any Ctrl-C: no more
+    cases, the handed-out ones finish and are written (before, the KeyboardInterrupt
+    left the pool from inside its submit)."""
+    spec = spec_from_grid("exp1", {"servo.kp": [2e5, 5e5, 1e6]}, **SHORT)
+    with _CtrlCAtSecondSubmit(1) as pool:
+        try:
+            report = run_sweep(spec, tmp_path / "cut", executor=pool)
+        except KeyboardInterrupt:
+            pytest.fail("the Ctrl-C left run_sweep from inside a submit")
+    assert report.interrupted and report.ran == 3 == len(load_sweep(tmp_path / "cut"))
+
+
+def test_a_ctrl_c_while_trials_are_handed_out_still_reports_the_running_trial(monkeypatch):
+    """``run_batches``: the same hold; the trial running at the Ctrl-C is reported, the
+    ones not started are cancelled, then the KeyboardInterrupt goes on."""
+    import stage_twin.study.experiments as experiments
+    from stage_twin.geometry import Pose
+    from stage_twin.loop import MoveConfig
+
+    monkeypatch.setattr(experiments, "worker_pool", lambda n: _CtrlCAtSecondSubmit(1))
+    config = MoveConfig(target=Pose.from_user(-50, 50, 0), plant="kinematic", max_time=0.5, hold_time=0.0)
+    heard = []
+    with pytest.raises(KeyboardInterrupt):
+        experiments.run_batches([experiments.Batch(config, [1, 2, 3, 4], heard.append)], workers=2)
+    assert [r.seed for r in heard] == [1]

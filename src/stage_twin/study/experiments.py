@@ -18,6 +18,7 @@ import dataclasses
 import math
 import platform
 import signal
+import threading
 import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -237,16 +238,19 @@ the controllers): imported once in the fork server (``start_worker_server``)."""
 
 
 def start_worker_server() -> None:
-    """Start the fork server of ``worker_pool`` now, with ``WORKER_MODULES``
-    imported in it while this process goes on, so that its workers start with
-    them loaded (a command calls this first thing, on its main thread; a pool
-    made later uses it). The server is started ignoring Ctrl-C, as its workers
-    do (``ignore_sigint``): an early Ctrl-C is the command's, not a traceback
-    from the server's imports."""
+    """Start the fork server of ``worker_pool`` if it is not running, with
+    ``WORKER_MODULES`` imported in it while this process goes on, so that its
+    workers start with them loaded (a command may call this first thing; every
+    pool calls it). The server is started ignoring Ctrl-C, as its workers do
+    (``ignore_sigint``): a Ctrl-C while it imports is the command's (it killed
+    the server before: a broken pool and tracebacks)."""
     import multiprocessing
     from multiprocessing import forkserver
 
     multiprocessing.get_context("forkserver").set_forkserver_preload(["__main__", *WORKER_MODULES])
+    if threading.current_thread() is not threading.main_thread():  # signals are the main thread's
+        forkserver.ensure_running()
+        return
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the server
     try:
         forkserver.ensure_running()
@@ -262,6 +266,7 @@ def worker_pool(workers: int) -> cf.ProcessPoolExecutor:
     import multiprocessing
 
     context = multiprocessing.get_context("forkserver")
+    start_worker_server()
     return cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=ignore_sigint)
 
 
@@ -290,11 +295,14 @@ def run_batches(batches: Sequence[Batch], workers: int = 1) -> list[list[MoveRes
             finished(k, i, run_trial(batches[k].config, batches[k].seeds[i]))
     else:
         with worker_pool(min(workers, len(jobs))) as pool:
-            futures = {
-                pool.submit(run_trial, batches[k].config, batches[k].seeds[i]): (k, i) for k, i in jobs
-            }
+            futures: dict[cf.Future[MoveResult], tuple[int, int]] = {}
             seen: set[cf.Future[MoveResult]] = set()
             try:
+                # A Ctrl-C is taken once the trials are handed over: inside a worker's
+                # start it can leave the pool waiting for a process that never comes.
+                with deferred_interrupt():
+                    for k, i in jobs:
+                        futures[pool.submit(run_trial, batches[k].config, batches[k].seeds[i])] = (k, i)
                 for fut in cf.as_completed(futures):
                     seen.add(fut)
                     finished(*futures[fut], fut.result())

@@ -420,7 +420,7 @@ def run_sweep(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from ..files import atomic_path
+    from ..files import atomic_path, deferred_interrupt
 
     cases = build_cases(spec)
     with _folder(Path(out_dir), spec, len(cases), resume):
@@ -435,8 +435,11 @@ def run_sweep(
         ran, interrupted = 0, False
 
         def submit() -> None:
-            for case in itertools.islice(pending, window - len(running)):
-                running.add(pool.submit(run_case, case))
+            # A Ctrl-C is taken once the cases are handed over: inside a worker's start
+            # it can leave the pool waiting for a process that never comes.
+            with deferred_interrupt():
+                for case in itertools.islice(pending, window - len(running)):
+                    running.add(pool.submit(run_case, case))
 
         def write(row: dict[str, Any]) -> None:
             with atomic_path(_part(out_dir, row["case_id"])) as tmp:  # a part on disk is always whole
@@ -445,9 +448,11 @@ def run_sweep(
                 progress(row)
 
         try:
-            submit()
-            while running:
+            while True:
                 try:
+                    submit()
+                    if not running:
+                        break
                     done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
                 except KeyboardInterrupt:
                     interrupted = True  # hand out no more; let the running ones finish and keep them
@@ -457,7 +462,6 @@ def run_sweep(
                     running.discard(fut)
                     write(fut.result())
                     ran += 1
-                submit()
         finally:
             if own:
                 pool.shutdown(cancel_futures=True)
