@@ -654,3 +654,28 @@ def test_help_lists_the_exit_codes(capsys):
         main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "2 bad input" in text and "130 interrupted" in text and "--debug" in text
+
+
+def test_a_ctrl_c_while_the_command_still_imports_ends_in_one_line(tmp_path):
+    """SIGINT once numpy is loaded, while ``stage-twin`` still imports MuJoCo and the
+    rest: exit 130 and the one line a later Ctrl-C gives (before: a traceback, or
+    MuJoCo's "initialization failed" and exit 1)."""
+    import signal
+    import time
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "stage_twin", "reproduce", "table2", "--out", str(tmp_path / "out")],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+    )
+    maps, deadline = Path(f"/proc/{p.pid}/maps"), time.monotonic() + 60
+    while "_multiarray_umath" not in maps.read_text() and time.monotonic() < deadline:
+        time.sleep(0.001)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and "initialization failed" not in err, err
+    assert err.strip().splitlines()[-1].startswith("stage-twin: interrupted"), err
