@@ -452,7 +452,7 @@ def _drive(
     window = max(1, round(config.hold_time / params.control_period))
     errs = _Window(window)  # the last hold_time of measured errors
     band, jump = config.settle_band, config.settle_jump
-    near_band = (2 * (band[0] + jump[0]), 2 * (band[1] + jump[1]))  # twice: safe of rounding
+    near_band = (2 * (band[0] + jump[0]), 2 * (band[1] + jump[1]))  # twice the sum: room for rounding
     invalid_ticks, fault_ticks = 0, max(1, round(config.fault_timeout / params.control_period))
     hold = np.zeros(2)
     t0 = 0.0
