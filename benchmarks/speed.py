@@ -29,7 +29,7 @@ control tick):
   process included), and the recording's size per simulated second;
 * parallel: wall time of ``stage-twin reproduce table2 --controller NAME`` with
   ``--workers 1`` and ``--workers 2`` and of ``stage-twin sweep
-  experiments/sweep_small.toml`` and of a sweep of eight whole moves
+  benchmarks/sweep_scaling.toml`` (32 short moves) and of a sweep of eight whole moves
   (``SWEEP_MOVES``) with 1 and 2 workers, each a fresh process
   (fresh ``--out`` in a temporary folder), and the parallel efficiency
   serial / (2 x parallel); first the machine's own ceiling for it: the speed
@@ -94,9 +94,9 @@ Table II runs (1 and 2 workers) of one controller fit the five minutes the whole
 run should take on two cores: on this machine ``reproduce table2 --workers 1`` took
 62 s of CPU with shooting (its 15 trials settle in 43-64 s simulated), 103 s with
 sliding_mode (two Exp 1 trials run the whole 120 s) and 99 s with shooting_path."""
-SWEEP = ROOT / "experiments" / "sweep_small.toml"
-"""A small sweep (8 cases of about 1 s each): its efficiency shows the fixed cost
-of starting the workers."""
+SWEEP = ROOT / "benchmarks" / "sweep_scaling.toml"
+"""A sweep of many short cases (32 moves of about 1 s each, ``sweep_small.toml``'s
+on a 4 x 4 grid): how the sweep scales when no one case decides when it ends."""
 SWEEP_MOVES = (
     "exp2",
     "--controller",
@@ -105,7 +105,8 @@ SWEEP_MOVES = (
     "friction.stage_base_mu=0.05,0.1,0.15,0.2,0.3,0.5,0.8,1.0",
 )
 """A sweep of whole moves (8 cases, Exp 2 with shooting, about 5 s each), as an
-overnight sweep's cases are."""
+overnight sweep's cases are, but few: mu = 0.8 settles in 116 s simulated, twice
+the others, and runs alone at the end (``schedule_bound`` 0.90)."""
 WARM_UP = 0.6
 """Simulated seconds of the untimed first run of each physics and loop case."""
 
@@ -776,7 +777,7 @@ def section_parallel(s: Settings, rep: Report, tmp: Path) -> None:
         out = tmp / f"sweep_w{w}"
         jobs.append(
             (
-                "sweep experiments/sweep_small.toml",
+                "sweep benchmarks/sweep_scaling.toml",
                 ["sweep", str(SWEEP), "--workers", str(w), "--out", str(out)],
                 (0, 1),
             )

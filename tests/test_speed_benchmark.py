@@ -76,3 +76,24 @@ def test_schedule_bound_hands_cases_out_in_order_to_the_first_free_worker(
     # Cases 1-3 all go to worker 1 while worker 0 runs case 0: makespan 3 s (in turn: 4 s).
     assert speed.schedule_bound(sweep([3.0, 1.0, 1.0, 1.0])) == 1.0
     assert speed.schedule_bound(sweep([1.0, 2.0, 4.0, 1.0, 5.0]), workers=1) == 1.0
+
+
+def test_the_benchmarks_sweep_of_many_cases_is_sweep_smalls_moves_on_a_larger_grid(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from stage_twin.study.sweep import build_cases, load_sweep_spec
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    import speed
+
+    small = load_sweep_spec(ROOT / "experiments" / "sweep_small.toml")
+    many = load_sweep_spec(speed.SWEEP)
+    assert len(build_cases(many)) == 32  # 16 cases a worker on two
+    assert (many.experiments, many.controllers, many.max_time) == (
+        small.experiments,
+        small.controllers,
+        small.max_time,
+    )
+    grid = dict(many.grid)
+    for name, values in small.grid:
+        assert set(values) <= set(grid[name])
