@@ -436,33 +436,35 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
         f"{s.loop_seconds:g} s simulated (or until it stops), {s.loop_repeats} repeat(s), median; recording: "
         f"RerunRecorder to a .rrd as --save makes it, microscope images at {DEFAULT_MICROSCOPE_HZ:g} Hz "
         f"(the default) or none (--microscope-hz 0); ratio: to bare mj_step in {s.physics_seconds:g} s "
-        "chunks just before and after each case (median); Table II Exp 2 trial 0: one whole move as "
-        "reproduce table2 runs it, timed once"
+        "chunks just before and after each case (median); whole move: Table II Exp 2 trial 0 as "
+        "reproduce table2 runs it, timed once (the loop targets are read on whole moves)"
     )
     cases: dict[str, Callable[[float], tuple[float, float]]] = {
         "Twin.step, constant u (plant only)": partial(twin_step_case, twin)
     }
+    start = f"run_move, first {s.loop_seconds:g} s"  # the start of a move
+    whole = "whole move (Table II Exp 2 trial 0)"  # what the loop's targets are read on
     for c in names:
-        cases[f"run_move {c}, logging off"] = partial(move_case, c, rrd=None)
+        cases[f"{start}, {c}, logging off"] = partial(move_case, c, rrd=None)
     if s.whole_moves:
         for c in names:
-            cases[f"Table II Exp 2 trial 0, {c}, logging off"] = partial(whole_move_case, c)
+            cases[f"{whole}, {c}, logging off"] = partial(whole_move_case, c)
     for c in names:
         rrd = tmp / f"loop_{c}.rrd"
-        cases[f"run_move {c}, recording .rrd"] = partial(
+        cases[f"{start}, {c}, recording .rrd"] = partial(
             move_case, c, rrd=rrd, microscope_hz=DEFAULT_MICROSCOPE_HZ
         )
     if s.whole_moves:
         for c in ("sliding_mode", "shooting"):
             rrd = tmp / f"loop_whole_{c}.rrd"
-            cases[f"Table II Exp 2 trial 0, {c}, recording .rrd"] = partial(whole_move_case, c, rrd=rrd)
+            cases[f"{whole}, {c}, recording .rrd"] = partial(whole_move_case, c, rrd=rrd)
     first = names[0]
     rrd = tmp / "loop_no_images.rrd"
-    cases[f"run_move {first}, recording .rrd, no images"] = partial(
+    cases[f"{start}, {first}, recording .rrd, no images"] = partial(
         move_case, first, rrd=rrd, microscope_hz=0.0
     )
     for k, fn in cases.items():  # warm-up (first calls, lazy imports, the recorder's set-up), not timed
-        if not k.startswith("Table II"):
+        if not k.startswith(whole):
             fn(WARM_UP)
     rates: dict[str, list[float]] = {k: [] for k in cases}
     sims: dict[str, list[float]] = {k: [] for k in cases}
@@ -471,7 +473,7 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
     last = bare_rate(twin, s.physics_seconds)
     for repeat in range(s.loop_repeats):
         for k, fn in cases.items():
-            if repeat and k.startswith("Table II"):
+            if repeat and k.startswith(whole):
                 continue  # a whole move is long enough to time once
             before = last
             with PhysicsClock() as clock:
@@ -484,7 +486,7 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
     for k in cases:
         rate, bare = statistics.median(rates[k]), statistics.median(around[k])
         sim = statistics.median(sims[k])
-        if k.startswith("Table II"):
+        if k.startswith(whole):
             name = f"{k} (ran {sim:.1f} s)"
         elif k.startswith("Twin") or abs(sim - s.loop_seconds) < 0.05:
             name = k
