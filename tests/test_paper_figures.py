@@ -457,6 +457,23 @@ def test_write_fig8(fiber, out_dir):
     np.testing.assert_allclose(curve["distance_mm"], 204.2 * np.exp(-0.1763 * v + 0.25) - 8.126, rtol=1e-12)
 
 
+@pytest.mark.parametrize("planted", ["fig8.png", "fig8_curve.csv"])
+def test_a_figure_is_never_written_through_a_symbolic_link(fiber, tmp_path, planted):
+    """A link planted where a figure or its data goes is refused (``OutputError``,
+    naming it) and the file it points to stays as it was; no temporary file is left."""
+    from stage_twin.files import OutputError
+
+    outside = tmp_path / "outside.txt"
+    outside.write_text("keep")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / planted).symlink_to(outside)
+    with pytest.raises(OutputError, match=f"{planted}.*symbolic link"):
+        pf.write_fig8(fiber, out)
+    assert outside.read_text() == "keep"
+    assert not list(out.glob(".*.tmp"))
+
+
 def test_write_workspace(workspace, out_dir, exp2_sliding, exp1_shooting):
     reach = paper.angle_reach([exp2_sliding, exp1_shooting])
     out = pf.write_workspace(workspace, out_dir, reach)

@@ -26,6 +26,7 @@ import stage_twin.loop
 import stage_twin.report.figures
 import stage_twin.study.experiments as experiments
 import stage_twin.study.mismatch
+import stage_twin.study.tour
 from stage_twin.cli import _build_parser, main
 from stage_twin.files import OutputError, atomic_write, check_output_dir, write_json
 from stage_twin.geometry import Pose
@@ -42,6 +43,7 @@ from stage_twin.params import (
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["--trials", "1", "--max-time", "1.5"]
 MOVE = ["move", "--target", "-20", "20", "0", "--max-time", "1.5"]
+TOUR = ["tour", str(ROOT / "experiments" / "tour_tma.toml")]
 
 
 class Sandbox:
@@ -82,6 +84,7 @@ def no_work(monkeypatch):
     monkeypatch.setattr(experiments, "run_fig7", _no_work)
     monkeypatch.setattr(stage_twin.loop, "run_move", _no_work)
     monkeypatch.setattr(stage_twin.study.mismatch, "mismatch_table", _no_work)
+    monkeypatch.setattr(stage_twin.study.tour, "run_tour", _no_work)
     monkeypatch.setattr(stage_twin.report.figures, "draw_fig6", _no_work)
     monkeypatch.setattr(stage_twin.report.figures, "draw_fig4", _no_work)
 
@@ -114,6 +117,7 @@ OUT_COMMANDS = {
     "fig4": ["reproduce", "fig4"],
     "fig7": ["reproduce", "fig7"],
     "table2": ["reproduce", "table2", *FAST],
+    "tour": TOUR,
 }
 
 
@@ -264,9 +268,10 @@ def test_unwritable_save_is_refused_in_a_real_process(tmp_path):
         (["--microscope-hz", "5"], ["--microscope-hz applies to a recording"]),
     ],
 )
-def test_bad_recording_flags_are_refused(flags, needles, sandbox, no_work, capsys):
+@pytest.mark.parametrize("command", [MOVE, TOUR], ids=["move", "tour"])
+def test_bad_recording_flags_are_refused(command, flags, needles, sandbox, no_work, capsys):
     flags = [str(sandbox.root / "s.rrd") if f == "SAVE" else f for f in flags]
-    rc, _, err = run([*MOVE, *flags], capsys)
+    rc, _, err = run([*command, *flags], capsys)
     assert_refused(rc, err, *needles)
     assert not (sandbox.root / "s.rrd").exists()
 
@@ -381,6 +386,8 @@ def _plant(box: Sandbox, link: Path, folder: bool = False) -> Path:
         (["reproduce", "fig7"], "fig7/fig7.json"),
         (["mismatch"], "mismatch.csv"),
         (["mismatch"], "mismatch.md"),
+        (TOUR, "cores.csv"),
+        (TOUR, "tour.png"),
     ],
 )
 def test_symlink_in_the_output_folder_is_refused(argv, link, sandbox, no_work, capsys):

@@ -373,3 +373,32 @@ def test_a_ctrl_c_while_trials_are_handed_out_still_reports_the_running_trial(mo
     with pytest.raises(KeyboardInterrupt):
         experiments.run_batches([experiments.Batch(config, [1, 2, 3, 4], heard.append)], workers=2)
     assert [r.seed for r in heard] == [1]
+
+
+def test_a_map_is_never_written_through_a_symbolic_link(tmp_path):
+    """draw_maps refuses a link planted at its PNG and leaves its target alone;
+    without the link it writes the map in place."""
+    from stage_twin.files import OutputError
+    from stage_twin.report.maps import draw_maps
+
+    rows = [
+        {
+            "controller": "shooting",
+            "experiment": "exp1",
+            "friction.stage_base_mu": mu,
+            "converged": mu < 1,
+            "error_true_x_um": 0.01 * mu,
+            "error_true_y_um": 0.02,
+        }
+        for mu in (0.05, 0.5, 1.5)
+    ]
+    outside = tmp_path / "outside.txt"
+    outside.write_text("keep")
+    png = tmp_path / "map_friction.stage_base_mu.png"
+    png.symlink_to(outside)
+    with pytest.raises(OutputError, match="symbolic link"):
+        draw_maps(rows, ["friction.stage_base_mu"], tmp_path)
+    assert outside.read_text() == "keep"
+    png.unlink()
+    assert draw_maps(rows, ["friction.stage_base_mu"], tmp_path) == [png]
+    assert png.read_bytes()[:4] == b"\x89PNG" and not png.is_symlink()

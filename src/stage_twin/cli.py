@@ -728,7 +728,7 @@ def _reproduce_all(args: argparse.Namespace) -> int:
     for name in [*FIGURES, *RUN_FIGURES]:
         lines.append(_reproduce_figure(name, args.out, full))
         print(lines[-1], flush=True)
-    (args.out / "reproduce_all.txt").write_text("\n".join(lines) + "\n")
+    atomic_write(args.out / "reproduce_all.txt", "\n".join(lines) + "\n", "--out file")
     print(f"\nwritten: {args.out / 'reproduce_all.txt'}")
     ok = all(s["converged"] == s["trials"] for s in summaries) and all(r.converged for r in fig7)
     return _ran(ok, args)
@@ -891,22 +891,14 @@ def _add_tour_parser(sub: Any) -> None:
 
 
 def _cmd_tour(args: argparse.Namespace) -> int:
-    from .report.recorder import RerunRecorder
-    from .report.recording_args import recording_path
-    from .study.tour import ROI, format_tour, load_tour, run_tour, write_tour
+    from .report.recording_args import check_recording_args, recorder_from_args
+    from .study.tour import ROI, TOUR_FILES, format_tour, load_tour, run_tour, write_tour
 
     spec = load_tour(args.config)
     out = args.out or Path("runs") / spec.name
-    rec = None
-    if args.save is not None or args.connect or args.serve:
-        rec = RerunRecorder(
-            save=recording_path(args.save, spec.name) if args.save is not None else None,
-            connect=args.connect,
-            serve=args.serve,
-            microscope_hz=args.microscope_hz,
-            microscope_roi=ROI,
-            name=spec.name,
-        )
+    check_recording_args(args, [(spec.name, None)])  # flags and folders before the first move
+    check_output_dir(out, "--out", targets=TOUR_FILES.values())
+    rec = recorder_from_args(args, spec.name, microscope_roi=ROI)
     print(f"{spec.title}: controller {spec.controller}, plant {spec.plant}, results in {out}/", flush=True)
 
     def progress(c: Any) -> None:

@@ -20,8 +20,8 @@ _SHOWN = {"m": ("mm", 1e3), "rad": ("deg", 180 / math.pi)}
 """How a status signal of each unit is drawn: label and factor from SI."""
 
 
-def _save(fig, path: Path, dpi: int) -> Path:
-    """``fig.savefig`` to ``path`` atomically (PNG); closes the figure."""
+def save_png(fig, path: Path, dpi: int) -> Path:
+    """``fig.savefig`` to ``path`` atomically (PNG, ``files.atomic_path``); closes the figure."""
     plt = _pyplot()
     try:
         with atomic_path(path, "figure") as tmp:
@@ -111,7 +111,7 @@ def plot_move(result, path: Path, title: str = "") -> Path:
     )
     fig.suptitle(title or f"{result.config.plant} plant, {result.config.model} model: {result.reason}")
     fig.tight_layout()
-    return _save(fig, path, dpi=110)
+    return save_png(fig, path, dpi=110)
 
 
 def write_fig7(result, out_dir: Path, stem: str = "fig7") -> list[Path]:
@@ -151,7 +151,7 @@ def draw_fig6(out_dir: Path, half_span_mm: float = 20.0, n: int = 81) -> list[Pa
             a.set_aspect("equal")
     fig.suptitle("Fig. 6: J_c under thetadot = 0 (Eq. 22)")
     fig.tight_layout()
-    return [_save(fig, out_dir / "fig6.png", dpi=100)]
+    return [save_png(fig, out_dir / "fig6.png", dpi=100)]
 
 
 def draw_fig4(out_dir: Path) -> list[Path]:
@@ -183,7 +183,7 @@ def draw_fig4(out_dir: Path) -> list[Path]:
     ax.set(xlabel="x - x_M (mm)", ylabel="y - y_M (mm)", title="Fig. 4: CoR, theta in [-28.5, 28.5] deg")
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
-    return [_save(fig, out_dir / "fig4.png", dpi=100)]
+    return [save_png(fig, out_dir / "fig4.png", dpi=100)]
 
 
 _LIMIT_LABELS = {
@@ -259,9 +259,7 @@ def draw_angles(runs, path: Path) -> Path:
     b.grid(alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=100)
 
 
 def draw_tour(result, path: Path) -> Path:
@@ -323,6 +321,4 @@ def draw_tour(result, path: Path) -> Path:
             b.set_title(f"{core.name}: not visited", fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=90)

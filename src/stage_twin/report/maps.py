@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .figures import _pyplot
+from .figures import _pyplot, save_png
 
 __all__ = ["draw_maps", "map_data"]
 
@@ -123,7 +123,5 @@ def draw_maps(rows: list[dict[str, Any]], params: list[str], out_dir: Path, grid
         )
         fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / (3.6 * len(data))))  # room for the suptitle
         path = out_dir / (f"map_{px}__{py}.png" if py else f"map_{px}.png")
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_png(fig, path, dpi=100))
     return paths

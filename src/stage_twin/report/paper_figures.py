@@ -36,8 +36,9 @@ from typing import Any
 
 import numpy as np
 
+from ..files import atomic_path
 from ..study import paper as data_mod
-from .figures import _pyplot
+from .figures import _pyplot, save_png
 
 __all__ = [
     "FIGURE_WRITERS",
@@ -89,16 +90,13 @@ def _write_csv(path: Path, columns: dict[str, Any]) -> Path:
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    pacsv.write_csv(pa.table({k: np.asarray(v) for k, v in columns.items()}), path)
+    with atomic_path(path, "figure data") as tmp:
+        pacsv.write_csv(pa.table({k: np.asarray(v) for k, v in columns.items()}), tmp)
     return path
 
 
 def _save(fig, out_dir: Path, name: str, dpi: int = 110) -> Path:
-    plt = _pyplot()
-    path = out_dir / f"{name}.png"
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    return save_png(fig, out_dir / f"{name}.png", dpi)
 
 
 def _out(out_dir: Path | str) -> Path:

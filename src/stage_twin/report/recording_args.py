@@ -201,11 +201,16 @@ def check_recording_args(
 
 
 def recorder_from_args(
-    args: argparse.Namespace, run_name: str, trial: int | None = None, several_runs: bool = False
+    args: argparse.Namespace,
+    run_name: str,
+    trial: int | None = None,
+    several_runs: bool = False,
+    microscope_roi: float | None = None,
 ) -> RerunRecorder | None:
     """A RerunRecorder for the recording flags in ``args`` (None if none was given);
-    ``several_runs`` as in ``recording_path``. The command checks the flags
-    first (``check_recording_args``)."""
+    ``several_runs`` as in ``recording_path``; ``microscope_roi`` [m] the
+    microscope's field of view (None: the recorder's). The command checks the
+    flags first (``check_recording_args``)."""
     save = getattr(args, "save", None)
     connect = getattr(args, "connect", None)
     serve = getattr(args, "serve", False)
@@ -226,6 +231,7 @@ def recorder_from_args(
         port=port,
         microscope_every=10 if hz else 0,
         microscope_hz=hz,
+        microscope_roi=microscope_roi,
         name=name,
     )
     if rec.url and first_server:

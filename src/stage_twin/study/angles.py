@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..files import write_json
+from ..files import atomic_write, write_json
 from ..geometry import Pose, check_reachable, guide_positions
 from ..loop import MoveConfig, MoveResult, run_move
 from ..params import GEOMETRY, ParameterError, StageGeometry, TwinParams
@@ -232,7 +232,7 @@ def write_angles(runs: Sequence[AngleRun], out: Path) -> dict[str, Path]:
     for c in dict.fromkeys(a.controller for a in runs):
         lo, hi = largest_reached(runs, c)
         lines.append(f"- {c}: reached every target from {lo:+.1f} deg to {hi:+.1f} deg")
-    paths["md"].write_text("\n".join(lines) + "\n")
+    atomic_write(paths["md"], "\n".join(lines) + "\n")
     draw_angles(runs, paths["png"])
     return paths
 

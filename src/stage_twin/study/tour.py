@@ -47,7 +47,7 @@ import numpy as np
 
 from ..controllers import registry
 from ..controllers.shooting import plan_moves
-from ..files import atomic_write, jsonable
+from ..files import atomic_path, atomic_write, jsonable
 from ..geometry import Pose, check_reachable
 from ..kinematics import PassiveModel, make_model
 from ..loop import MoveConfig, MoveResult, make_plant, run_sequence
@@ -499,6 +499,16 @@ def format_tour(result: TourResult) -> str:
     return "\n".join(lines)
 
 
+TOUR_FILES = {
+    "json": "summary.json",
+    "md": "summary.md",
+    "csv": "cores.csv",
+    "parquet": "paths.parquet",
+    "png": "tour.png",
+}
+"""The files ``write_tour`` writes in its folder, by kind."""
+
+
 def write_tour(result: TourResult, out: Path) -> dict[str, Path]:
     """summary.json, summary.md (``format_tour``), cores.csv, paths.parquet
     (every tick of every move, with its core) and tour.png in ``out``."""
@@ -509,8 +519,7 @@ def write_tour(result: TourResult, out: Path) -> dict[str, Path]:
     from ..report.figures import draw_tour
 
     out.mkdir(parents=True, exist_ok=True)
-    paths = {k: out / v for k, v in (("json", "summary.json"), ("md", "summary.md"), ("csv", "cores.csv"))}
-    paths |= {"parquet": out / "paths.parquet", "png": out / "tour.png"}
+    paths = {k: out / v for k, v in TOUR_FILES.items()}
     spec = result.spec
     doc = {
         "tour": spec.name,
@@ -540,11 +549,13 @@ def write_tour(result: TourResult, out: Path) -> dict[str, Path]:
                 row[f"{key}_{axis}"] = v
         row |= {"time_s": c.time, "settle_time_s": c.settle_time, "wall_time_s": c.wall_time}
         rows.append(row)
-    pcsv.write_csv(pa.Table.from_pylist(rows), paths["csv"])
+    with atomic_path(paths["csv"]) as tmp:
+        pcsv.write_csv(pa.Table.from_pylist(rows), tmp)
     tables = []
     for core, move in zip(result.cores, result.moves):
         n = len(move.samples["t"])
         tables.append(pa.table({"visit": np.full(n, core.visit), "core": [core.core] * n, **move.samples}))
-    pq.write_table(pa.concat_tables(tables), paths["parquet"])
+    with atomic_path(paths["parquet"]) as tmp:
+        pq.write_table(pa.concat_tables(tables), tmp)
     draw_tour(result, paths["png"])
     return paths
