@@ -580,12 +580,17 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
     proc = subprocess.Popen(
         cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
-    time.sleep(4.0)  # past the start (~1.5 s), well before the 100 s move ends
+    deadline = time.monotonic() + 30
+    while not microscope_processes(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.05)  # the start (~1.5 s) ends with the microscope's process
+    # A second of recording, well before the move stops at 59.7 s simulated (the fiber
+    # leaves its range: README, Table II), 4.5 s of wall after the start at the fastest.
+    time.sleep(1.0)
     children = microscope_processes(proc.pid)
     assert len(children) == 1 and os.getpgid(children[0]) != proc.pid
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and err == "stage-twin: interrupted\n" and out == ""
+    assert (proc.returncode, err, out) == (130, "stage-twin: interrupted\n", ""), out[-500:]
     temporal, _static, _ = read_rrd(path)
     ticks, _x = series(temporal, "/state/x_um")
     assert len(ticks) > 100
