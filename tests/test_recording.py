@@ -583,9 +583,10 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
     deadline = time.monotonic() + 30
     while not microscope_processes(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.05)  # the start (~1.5 s) ends with the microscope's process
-    # A second of recording, well before the move stops at 59.7 s simulated (the fiber
-    # leaves its range: README, Table II), 4.5 s of wall after the start at the fastest.
-    time.sleep(1.0)
+    # Two seconds of recording (80 ticks a second on a host busy with other work, 1,500
+    # at the fastest), well before the move stops at 59.7 s simulated (the fiber leaves
+    # its range: README, Table II), 4 s of wall after the start at the fastest.
+    time.sleep(2.0)
     children = microscope_processes(proc.pid)
     assert len(children) == 1 and os.getpgid(children[0]) != proc.pid
     os.killpg(proc.pid, signal.SIGINT)
@@ -593,7 +594,7 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
     assert (proc.returncode, err, out) == (130, "stage-twin: interrupted\n", ""), out[-500:]
     temporal, _static, _ = read_rrd(path)
     ticks, _x = series(temporal, "/state/x_um")
-    assert len(ticks) > 100
+    assert len(ticks) > 100, len(ticks)
     assert temporal["/microscope/image"]["tick"] == list(range(0, ticks[-1] + 1, 10))
     with pytest.raises(ProcessLookupError):
         os.kill(children[0], 0)  # ended (and reaped) before the command exited
