@@ -7,24 +7,27 @@
 Writes angles.json, angles.md (the table of docs/controller.md) and angles.png.
 """
 
-import argparse
 import sys
 from pathlib import Path
 
+from stage_twin.cli import OneLineParser, finite_number, max_time_s, positive_int, run_script, seed_int
 from stage_twin.controllers import registry
-from stage_twin.study.angles import angle_targets, format_angles, run_angles, write_angles
+from stage_twin.files import check_output_dir, path_argument
+from stage_twin.study.angles import ANGLE_FILES, angle_targets, format_angles, run_angles, write_angles
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str]) -> int:
+    p = OneLineParser(description=__doc__.splitlines()[0])
     p.add_argument("--controller", action="append", choices=registry.names(), default=None)
-    p.add_argument("--step", type=float, default=2.5, help="angle step [deg] (default 2.5)")
-    p.add_argument("--max-time", type=float, default=300.0, help="simulated-time limit per move [s]")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--out", type=Path, default=Path("runs") / "angles")
+    p.add_argument("--step", type=finite_number, default=2.5, help="angle step [deg] (default 2.5)")
+    p.add_argument("--max-time", type=max_time_s, default=300.0, help="simulated-time limit per move [s]")
+    p.add_argument("--seed", type=seed_int, default=0)
+    p.add_argument("--workers", type=positive_int, default=1)
+    p.add_argument("--out", type=path_argument, default=Path("runs") / "angles")
     args = p.parse_args(argv)
     controllers = args.controller or ["shooting_path", "shooting"]
+    targets = angle_targets(args.step)  # refuses a step that is not > 0
+    check_output_dir(args.out, "--out", targets=ANGLE_FILES.values())  # before the first move
 
     def progress(a):
         print(
@@ -35,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
 
-    runs = run_angles(controllers, angle_targets(args.step), args.max_time, args.seed, args.workers, progress)
+    runs = run_angles(controllers, targets, args.max_time, args.seed, args.workers, progress)
     paths = write_angles(runs, args.out)
     print(format_angles(runs))
     print("written: " + ", ".join(str(v) for v in paths.values()))
@@ -43,4 +46,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_script(main, sys.argv[1:]))

@@ -25,12 +25,13 @@ one results folder per run.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
-from stage_twin.files import write_json
+from stage_twin.cli import OneLineParser, positive_int, run_script
+from stage_twin.files import atomic_write, check_output_dir, path_argument, write_json
+from stage_twin.params import ParameterError
 from stage_twin.study.calibration import fit_profile
 from stage_twin.study.experiments import (
     format_table2,
@@ -66,11 +67,14 @@ def scale_error_from_exp1() -> float:
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("runs") / "fit_hardware")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--trials", type=int, default=None, help="default: the paper's 5")
+    ap = OneLineParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=path_argument, default=Path("runs") / "fit_hardware")
+    ap.add_argument("--workers", type=positive_int, default=2)
+    ap.add_argument("--trials", type=positive_int, default=None, help="default: the paper's 5")
     args = ap.parse_args(argv)
+    if args.trials is not None and args.trials < 2:
+        raise ParameterError(f"--trials {args.trials}: the fit scores the trials' spread, give 2 or more")
+    check_output_dir(args.out, "--out", targets=["table2_hardware.txt", "fit.json"])  # before the fit
     base = {**BASE, "microscope.scale_error": round(scale_error_from_exp1(), 5)}
     print(f"fitting on Exp 1: base {base}", flush=True)
     found = fit_profile(
@@ -106,7 +110,7 @@ def main(argv: list[str]) -> int:
             print(format_table2(summaries[-1:]), flush=True)
     table = format_table2(summaries)
     print(table)
-    (args.out / "table2_hardware.txt").write_text(table + "\n")
+    atomic_write(args.out / "table2_hardware.txt", table + "\n")
     write_json(
         args.out / "fit.json",
         {
@@ -135,4 +139,4 @@ def main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(run_script(main, sys.argv[1:]))

@@ -142,6 +142,35 @@ def test_bad_out_is_refused_before_any_work(command, kind, sandbox, no_work, cap
     assert_refused(rc, err, "--out", str(out), why)
 
 
+@pytest.mark.parametrize(
+    "argv, needles",
+    [
+        (["experiment", "exp1", "--out", ""], ["--out", "an empty path"]),
+        (["mismatch", "--out", " "], ["--out", "an empty path"]),
+        ([*MOVE, "--save", ""], ["--save", "an empty path"]),
+        ([*MOVE, "--connect", ""], ["--connect ''", "an empty URL"]),
+        (["sweep-plot", ""], ["an empty path"]),
+        (["experiment", "exp1", "--max-time", "0.5"], ["--max-time", "0.5 s", "1 s settle window"]),
+        (["reproduce", "table2", "--max-time", "1"], ["--max-time", "1 s settle window"]),
+        (["reproduce", "fig7", "--line", "tangent"], ["--line applies to --controller sliding_mode"]),
+    ],
+)
+def test_bad_flag_values_are_refused_before_any_work(argv, needles, sandbox, no_work, capsys):
+    rc, out, err = run(argv, capsys)
+    assert_refused(rc, err, *needles)
+    assert out == ""
+
+
+@pytest.mark.parametrize("taken", ["fig7", "fig8", "fig12"])
+def test_reproduce_all_checks_every_folder_before_table_ii(taken, sandbox, no_work, capsys):
+    out = sandbox.root / "out"
+    out.mkdir()
+    (out / taken).write_text("a file where a figure's folder goes")
+    rc, _, err = run(["reproduce", "all", "--trials", "1", "--out", str(out)], capsys)
+    assert_refused(rc, err, str(out / taken), "not a folder")
+    assert not (out / "table2").exists()
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes anywhere (see the subprocess test)")
 @pytest.mark.parametrize("command", ["experiment", "mismatch", "fig4", "table2"])
 def test_unwritable_out_is_refused(command, sandbox, no_work, capsys):
@@ -597,7 +626,7 @@ def test_bad_move_config_is_refused(field, value, needle):
         ('target = [0, 0, 0]\nplant = "real"\n', "plant = 'real' must be one of twin, kinematic"),
         ("target = [0, 0, 0]\nplant = 3\n", "plant = 3 must be a string"),
         ('target = [0, 0, 0]\nmodel = "exact"\n', "model = 'exact'"),
-        ("target = [0, 0, 0\n", "malformed"),
+        ("target = [0, 0, 0\n", "is not valid TOML"),
     ],
 )
 def test_bad_experiment_file_is_a_parameter_error_naming_the_key(toml, needle, tmp_path):
@@ -686,3 +715,33 @@ def test_a_ctrl_c_while_the_command_still_imports_ends_in_one_line(tmp_path):
     assert p.returncode == 130, err
     assert "Traceback" not in err and "initialization failed" not in err, err
     assert err.strip().splitlines()[-1].startswith("stage-twin: interrupted"), err
+
+
+@pytest.mark.parametrize(
+    "script, argv, needle",
+    [
+        ("angles.py", ["--step", "0"], "--step 0.0 deg must be in (0, 28.5]"),
+        ("angles.py", ["--step", "nan"], "'nan' is not a finite number"),
+        ("angles.py", ["--workers", "0"], "0 must be >= 1"),
+        ("angles.py", ["--out", "FILE", "--max-time", "1.5"], "exists and is not a folder"),
+        ("fit_hardware.py", ["--trials", "1"], "give 2 or more"),
+        ("fit_hardware.py", ["--out", "FILE"], "exists and is not a folder"),
+    ],
+)
+def test_the_study_scripts_refuse_bad_input_in_one_line_before_any_work(script, argv, needle, tmp_path):
+    """experiments/angles.py and fit_hardware.py take their own flags: the same rule
+    as the command (one line, exit 2, nothing run; ``--step 0`` looped forever before)."""
+    box = Sandbox(tmp_path)
+    argv = [str(box.file) if a == "FILE" else a for a in argv]
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / script), *argv],
+        cwd=box.cwd,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
+    assert (r.returncode, r.stdout) == (2, ""), r.stderr
+    assert r.stderr.startswith(f"{script}: error: ") and len(r.stderr.splitlines()) == 1, r.stderr
+    assert needle in r.stderr
+    box.check_untouched()

@@ -4,6 +4,7 @@ refusing folders of other sweeps, robustness maps."""
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import json
 from pathlib import Path
 
@@ -102,6 +103,21 @@ def test_the_shipped_sweep_files_load():
         ('experiments = ["exp1"]\n[random]\n"servo.kp" = [1e5, 1e6]\nsamples = 2\n', "random 'samples'"),
         ('experiments = ["exp1"\n', "not valid TOML"),
         ("targets = [[1e9, 0, 0]]\n", "stroke"),
+        ('experiments = ["exp1"]\ncontrollers = []\n', "controllers is empty"),
+        ('experiments = ["exp1", "exp1"]\n', "experiments names 'exp1' twice"),
+        ('experiments = ["exp1"]\ncontrollers = ["shooting", "shooting"]\n', "names 'shooting' twice"),
+        ('experiments = ["exp1"]\n[grid]\n"friction.stage_base_mu" = [0.1, 0.1]\n', "gives 0.1 twice"),
+        ('experiments = ["exp1"]\nmax_time = true\n', "max_time = True must be a number"),
+        ('experiments = ["exp1"]\nmax_time = "15"\n', "max_time = '15' must be a number"),
+        ('experiments = ["exp1"]\nmax_time = 0.5\n', "longer than the 1 s settle window"),
+        ('experiments = ["exp1"]\nsamples = 5\n', "needs \\[random\\] ranges"),
+        (
+            'experiments = ["exp1"]\n[params]\n"servo.kp" = 1e6\n[grid]\n"servo.kp" = [1e5, 1e6]\n',
+            "'servo.kp' is both fixed",
+        ),
+        ('name = "../../escaped"\nexperiments = ["exp1"]\n', "without '/'"),
+        ('name = ""\nexperiments = ["exp1"]\n', "must be a non-empty name"),
+        ('name = 42\nexperiments = ["exp1"]\n', "name = 42 must be text"),
     ],
 )
 def test_a_bad_sweep_file_is_refused_naming_the_key(tmp_path, body, needle):
@@ -216,10 +232,53 @@ def test_sweep_cli_from_toml_writes_rows_and_a_map(tmp_path, capsys):
         (["sweep", "nofile.toml"], "nofile.toml"),
         (["sweep", "exp1", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler goes with --executor dask"),
         (["sweep-plot", "."], "not a sweep folder"),
+        (["sweep", "exp1", "--resume"], "holds no sweep to finish"),
+        (["sweep", "exp1", "--max-time", "0.5"], "longer than the 1 s settle window"),
+        (["sweep", "exp1", "--param", "friction.stage_base_mu=0.1,0.1"], "gives 0.1 twice"),
     ],
 )
 def test_sweep_cli_bad_input_exits_2_with_one_line(argv, needle, tmp_path, capsys):
-    assert main([*argv, *(["--out", str(tmp_path)] if argv[0] == "sweep" else [])]) == 2
+    try:
+        rc = main([*argv, *(["--out", str(tmp_path)] if argv[0] == "sweep" else [])])
+    except SystemExit as exc:  # argparse's refusals
+        rc = exc.code
+    assert rc == 2
+    out, err = capsys.readouterr()
+    assert needle in err and len(err.strip().splitlines()) == 1, err
+    assert out == ""  # refused before the sweep says what it will run
+
+
+@pytest.mark.parametrize("command", ["sweep", "tour"])
+@pytest.mark.parametrize("kind", ["folder", "not UTF-8", "missing"])
+def test_a_toml_that_cannot_be_read_is_one_line_naming_it(command, kind, tmp_path, capsys):
+    path = tmp_path / "x.toml"
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "not UTF-8":
+        path.write_bytes(b'name = "caf\xe9"\n')  # Latin-1
+    needle = {"folder": "is a folder", "not UTF-8": "is not UTF-8 text", "missing": "does not exist"}[kind]
+    assert main([command, str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{path} {needle}" in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.parametrize(
+    "meta, needle",
+    [
+        (b"{", "is not the sweep.json of a sweep"),
+        (b"{}", "is not the sweep.json of a sweep"),
+        (b"\xff", "is not the sweep.json of a sweep"),
+        (None, "is not a readable part"),
+    ],
+)
+def test_sweep_plot_of_a_damaged_folder_is_one_line(meta, needle, tmp_path, capsys):
+    spec = spec_from_grid("exp1", {"friction.stage_base_mu": [0.05, 0.15]}, **SHORT)
+    if meta is None:  # a real sweep.json, a part that is not parquet
+        (tmp_path / "sweep.json").write_text(json.dumps({"spec": jsonable(dataclasses.asdict(spec))}))
+        (tmp_path / "part-000000.parquet").write_bytes(b"not parquet")
+    else:
+        (tmp_path / "sweep.json").write_bytes(meta)
+    assert main(["sweep-plot", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1, err
 

@@ -127,6 +127,10 @@ def test_the_microscope_measures_the_core_in_view():
         (('order = "given"', 'order = "random"'), "order = 'random' must be"),
         (('visit = ["A3", "C1"]', 'visit = ["A3", "Z9"]'), "visit names ['Z9']"),
         (("pitch_um = 1500.0", "pitch_um = 100.0"), "pitch_um = 100.0 must be in [700, 5000]"),
+        (("rows = 3", "rows = 3\nseed = -1"), "seed = -1 must be >= 0"),
+        (("rows = 3", "rows = 3\nstart = [true, 0.0, 0.0]"), "start must be [x_um, y_um, theta_deg]"),
+        (('name = "small"', 'name = ""'), "must be a non-empty name"),
+        (('name = "small"', 'name = "../up"'), "without '/'"),
     ],
 )
 def test_a_bad_tour_file_is_one_line_and_exit_2(tmp_path, capsys, edit, needle):

@@ -26,6 +26,7 @@ from typing import Any, NoReturn
 
 from .controllers import SlidingModeConfig, registry
 from .files import atomic_write, check_output_dir, check_writable_target, jsonable
+from .files import path_argument as _path
 from .geometry import Pose
 from .kinematics import MODEL_NAMES, SLIDING_LINES
 from .loop import MoveConfig
@@ -44,14 +45,14 @@ class Interrupted(Exception):
     """Ctrl-C during a run: the message says what was kept and where; exit code 130."""
 
 
-class _Parser(argparse.ArgumentParser):
+class OneLineParser(argparse.ArgumentParser):
     """argparse with one-line errors (exit code 2), like every other input error."""
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _finite(text: str) -> float:
+def finite_number(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
@@ -61,7 +62,17 @@ def _finite(text: str) -> float:
     return v
 
 
-def _positive_int(text: str) -> int:
+def max_time_s(text: str) -> float:
+    """--max-time [s]: longer than the settle window (``MoveConfig.hold_time``), at most an hour."""
+    v = finite_number(text)
+    if not MoveConfig.hold_time < v <= 3600:
+        raise argparse.ArgumentTypeError(
+            f"{v:g} s must be longer than the {MoveConfig.hold_time:g} s settle window and at most 3600 s"
+        )
+    return v
+
+
+def positive_int(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
@@ -71,7 +82,7 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def _seed(text: str) -> int:
+def seed_int(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
@@ -140,7 +151,7 @@ def _add_twin(p: argparse.ArgumentParser) -> None:
 def _add_max_time(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--max-time",
-        type=_finite,
+        type=max_time_s,
         default=MoveConfig.max_time,
         help=f"simulated-time limit [s] (default {MoveConfig.max_time:g})",
     )
@@ -155,7 +166,7 @@ def _add_recording(p: argparse.ArgumentParser) -> None:
 def _add_workers(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers",
-        type=_positive_int,
+        type=positive_int,
         default=os.cpu_count() or 1,
         help="trials run at once in worker processes (default: the number of cores; "
         "1 with recording flags); the results do not depend on it",
@@ -164,9 +175,9 @@ def _add_workers(p: argparse.ArgumentParser) -> None:
 
 def _add_trial_args(p: argparse.ArgumentParser, controllers: bool = False) -> None:
     """Flags shared by the commands that run the paper's experiments."""
-    p.add_argument("--trials", type=_positive_int, default=None, help="default: the experiment's (paper: 5)")
-    p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--out", type=Path, default=Path("runs"))
+    p.add_argument("--trials", type=positive_int, default=None, help="default: the experiment's (paper: 5)")
+    p.add_argument("--seed", type=seed_int, default=0)
+    p.add_argument("--out", type=_path, default=Path("runs"))
     _add_controller(p, several=controllers)
     _add_twin(p)
     _add_max_time(p)
@@ -174,7 +185,7 @@ def _add_trial_args(p: argparse.ArgumentParser, controllers: bool = False) -> No
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = OneLineParser(
         prog="stage-twin",
         description="MuJoCo digital twin of the Park & Desai (2016) underactuated XY-theta stage. "
         "Exit codes: 0 all converged, 1 some did not, 2 bad input, 130 interrupted.",
@@ -184,13 +195,13 @@ def _build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="show the traceback of an error that is otherwise reported in one line",
     )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     mv = sub.add_parser("move", help="one closed-loop move on the twin (from home or --start)")
     mv.add_argument(
         "--target",
         nargs=3,
-        type=_finite,
+        type=finite_number,
         required=True,
         metavar=("X_UM", "Y_UM", "THETA_DEG"),
         help="target pose of O in um, um, deg",
@@ -198,12 +209,12 @@ def _build_parser() -> argparse.ArgumentParser:
     mv.add_argument(
         "--start",
         nargs=3,
-        type=_finite,
+        type=finite_number,
         default=None,
         metavar=("X_UM", "Y_UM", "THETA_DEG"),
         help="start pose of O in um, um, deg (default: home, 0 0 0); the twin starts there at rest",
     )
-    mv.add_argument("--seed", type=_seed, default=0)
+    mv.add_argument("--seed", type=seed_int, default=0)
     _add_controller(mv)
     _add_twin(mv)
     _add_max_time(mv)
@@ -216,7 +227,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_workers(ex)
 
     rp = sub.add_parser("reproduce", help="reproduce a table or figure of the paper (or all of them)")
-    what = rp.add_subparsers(dest="what", required=True, parser_class=_Parser)
+    what = rp.add_subparsers(dest="what", required=True, parser_class=OneLineParser)
 
     def add_strict(p: argparse.ArgumentParser) -> None:
         p.add_argument(
@@ -234,21 +245,21 @@ def _build_parser() -> argparse.ArgumentParser:
     f7 = what.add_parser(
         "fig7", help="Fig. 7: kinematic simulation to [1 mm, 2 mm, 1 deg], the slope a, with every controller"
     )
-    f7.add_argument("--out", type=Path, default=Path("runs"))
+    f7.add_argument("--out", type=_path, default=Path("runs"))
     _add_controller(f7, model=False, several=True)
     add_strict(f7)
     for name, text in FIGURES.items():
-        what.add_parser(name, help=text).add_argument("--out", type=Path, default=Path("runs"))
+        what.add_parser(name, help=text).add_argument("--out", type=_path, default=Path("runs"))
     for name, text in RUN_FIGURES.items():
         p = what.add_parser(name, help=f"{text} (reads <out>/table2, runs it first if missing)")
-        p.add_argument("--out", type=Path, default=Path("runs"))
+        p.add_argument("--out", type=_path, default=Path("runs"))
         _add_workers(p)
     al = what.add_parser("all", help="every figure and table above into --out, one line each")
-    al.add_argument("--out", type=Path, default=Path("runs") / "paper")
+    al.add_argument("--out", type=_path, default=Path("runs") / "paper")
     al.add_argument(
-        "--trials", type=_positive_int, default=None, help="Table II trials (default: the paper's 5)"
+        "--trials", type=positive_int, default=None, help="Table II trials (default: the paper's 5)"
     )
-    al.add_argument("--seed", type=_seed, default=0)
+    al.add_argument("--seed", type=seed_int, default=0)
     _add_workers(al)
     add_strict(al)
 
@@ -266,12 +277,12 @@ def _build_parser() -> argparse.ArgumentParser:
         help="with an EXPERIMENT: e.g. friction.stage_base_mu=0.05,0.15,0.5 (repeat for a grid)",
     )
     sw.add_argument(
-        "--trials", type=_positive_int, default=None, help="with an EXPERIMENT: trials per point (default 1)"
+        "--trials", type=positive_int, default=None, help="with an EXPERIMENT: trials per point (default 1)"
     )
-    sw.add_argument("--seed", type=_seed, default=None, help="with an EXPERIMENT (default 0)")
+    sw.add_argument("--seed", type=seed_int, default=None, help="with an EXPERIMENT (default 0)")
     sw.add_argument(
         "--max-time",
-        type=_finite,
+        type=max_time_s,
         default=None,
         help=f"with an EXPERIMENT: simulated-time limit [s] (default {MoveConfig.max_time:g})",
     )
@@ -281,10 +292,10 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"with an EXPERIMENT (default {MoveConfig.controller})",
     )
-    sw.add_argument("--out", type=Path, default=None, help="results folder (default runs/sweep/<name>)")
+    sw.add_argument("--out", type=_path, default=None, help="results folder (default runs/sweep/<name>)")
     sw.add_argument(
         "--workers",
-        type=_positive_int,
+        type=positive_int,
         default=os.cpu_count() or 1,
         help="worker processes (default: the number of cores; at most one per case)",
     )
@@ -304,14 +315,14 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-maps", action="store_true", help="do not draw the robustness maps at the end")
 
     sp = sub.add_parser("sweep-plot", help="robustness maps (heat maps) of a finished or partial sweep")
-    sp.add_argument("folder", type=Path, help="a sweep's --out folder")
+    sp.add_argument("folder", type=_path, help="a sweep's --out folder")
 
     _add_tour_parser(sub)
 
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument(
         "--out",
-        type=Path,
+        type=_path,
         default=Path("runs") / "mismatch",
         help="directory for mismatch.csv and mismatch.md",
     )
@@ -574,6 +585,10 @@ def _reproduce_fig7(args: argparse.Namespace, out: Path) -> list[Any]:
     from .study.experiments import run_fig7
 
     stems = {n: "fig7" if n == MoveConfig.controller else f"fig7_{n}" for n in _controllers(args)}
+    options_of = {  # every controller's flags before the first run
+        name: _controller_options(argparse.Namespace(**{**vars(args), "controller": name}))
+        for name in _controllers(args)
+    }
     check_output_dir(out.parent, "--out")
     check_output_dir(
         out,
@@ -582,8 +597,7 @@ def _reproduce_fig7(args: argparse.Namespace, out: Path) -> list[Any]:
         targets=[f"{s}.{ext}" for s in stems.values() for ext in ("png", "json")],
     )
     results = []
-    for name in _controllers(args):
-        options = _controller_options(argparse.Namespace(**{**vars(args), "controller": name}))
+    for name, options in options_of.items():
         spec, result = run_fig7(**options)
         s = result.summary()
         e = s["error_true"]
@@ -719,6 +733,9 @@ def _reproduce_figure(name: str, out: Path, args: argparse.Namespace) -> str:
 def _reproduce_all(args: argparse.Namespace) -> int:
     """Table II (every controller), Fig. 7 (every controller), then every figure."""
     full = argparse.Namespace(**{**vars(args), **_paper_runs()})
+    check_output_dir(args.out, "--out", targets=["reproduce_all.txt"])  # every folder before Table II
+    for name in ["fig7", *FIGURES, *RUN_FIGURES]:
+        check_output_dir(args.out / name, "--out", allow_symlink=False, targets=[f"{name}.png"])
     summaries = _reproduce_table2(full, args.out / "table2")
     fig7 = _reproduce_fig7(full, args.out / "fig7")
     lines = [
@@ -813,13 +830,14 @@ def _import_matplotlib_meanwhile() -> None:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .study.sweep import build_cases, format_rows, load_sweep, run_sweep
+    from .study.sweep import build_cases, check_sweep_folder, format_rows, load_sweep, run_sweep
 
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler goes with --executor dask")
     spec = _sweep_spec(args)
     out = args.out or Path("runs") / "sweep" / spec.name
     n = len(build_cases(spec))
+    check_sweep_folder(out, spec, args.resume)  # before anything is printed or started
     if args.executor == "process":
         from .study.experiments import start_worker_server
 
@@ -827,25 +845,23 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if spec.parameters and not args.no_maps:
         _import_matplotlib_meanwhile()  # while the cases run
     workers = min(args.workers, n)
-    print(
-        f"sweep {spec.name!r}: {n} case(s) on {workers} {args.executor} worker(s), results in {out}/",
-        flush=True,
-    )
     failed = 0
-    with (
-        tqdm(total=n, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True) as bar,
-        _executor(args, n) as executor,
-    ):
-
-        def progress(row: dict[str, Any]) -> None:
-            nonlocal failed
-            failed += not row["converged"]
-            bar.set_postfix(failed=failed)
-            bar.update(1)
-
-        report = run_sweep(
-            spec, out, executor=executor, workers=workers, resume=args.resume, progress=progress
+    with _executor(args, n) as executor:  # a --scheduler that does not answer is refused first
+        print(
+            f"sweep {spec.name!r}: {n} case(s) on {workers} {args.executor} worker(s), results in {out}/",
+            flush=True,
         )
+        with tqdm(total=n, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True) as bar:
+
+            def progress(row: dict[str, Any]) -> None:
+                nonlocal failed
+                failed += not row["converged"]
+                bar.set_postfix(failed=failed)
+                bar.update(1)
+
+            report = run_sweep(
+                spec, out, executor=executor, workers=workers, resume=args.resume, progress=progress
+            )
     rows = load_sweep(out)
     print(f"ran {report.ran} case(s), {report.skipped} already on disk")
     print(format_rows(rows, spec.parameters))
@@ -871,8 +887,11 @@ def _cmd_sweep_plot(args: argparse.Namespace) -> int:
     meta = args.folder / "sweep.json"
     if not meta.is_file():
         raise UsageError(f"{args.folder} is not a sweep folder (no sweep.json)")
-    spec = json.loads(meta.read_text())["spec"]
-    params = [g[0] for g in spec["grid"]] + [r[0] for r in spec["random"]]
+    try:
+        spec = json.loads(meta.read_text(encoding="utf-8"))["spec"]
+        params = [g[0] for g in spec["grid"]] + [r[0] for r in spec["random"]]
+    except (ValueError, KeyError, TypeError, IndexError):  # ValueError: bad JSON or UTF-8
+        raise UsageError(f"{meta} is not the sweep.json of a sweep (written by stage-twin sweep)") from None
     rows = load_sweep(args.folder)
     if not params or not rows:
         raise UsageError(
@@ -885,8 +904,8 @@ def _cmd_sweep_plot(args: argparse.Namespace) -> int:
 
 def _add_tour_parser(sub: Any) -> None:
     to = sub.add_parser("tour", help="visit the cores of a tissue microarray one after the other on one twin")
-    to.add_argument("config", type=Path, metavar="CONFIG.toml", help="a tour, e.g. experiments/tour_tma.toml")
-    to.add_argument("--out", type=Path, default=None, help="results folder (default runs/<tour name>)")
+    to.add_argument("config", type=_path, metavar="CONFIG.toml", help="a tour (experiments/tour_tma.toml)")
+    to.add_argument("--out", type=_path, default=None, help="results folder (default runs/<tour name>)")
     _add_recording(to)
 
 
@@ -958,6 +977,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         print("stage-twin: interrupted", file=sys.stderr)
+        return 130
+
+
+def run_script(main: Callable[[list[str]], int], argv: list[str]) -> int:
+    """A script's ``main(argv)`` (``experiments/*.py``) ended as the command ends its
+    subcommands: bad input one line and exit 2, Ctrl-C one line and exit 130."""
+    prog = Path(sys.argv[0]).name
+    try:
+        return main(argv)
+    except (ParameterError, ModelError, UsageError) as exc:
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
         return 130
 
 

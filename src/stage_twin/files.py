@@ -11,6 +11,8 @@
   an output folder would otherwise redirect the write outside it).
 * ``deferred_interrupt``: hold Ctrl-C while a group of files that belong
   together is rewritten, so they stay consistent with each other.
+* ``read_toml`` (the user's input files) and ``check_run_name`` (a name that
+  becomes a folder): one-line ``ParameterError`` for what cannot be used.
 
 Every failure is an ``OutputError`` (a ``ParameterError``: the command line
 prints it as one line naming the path and exits with 2).
@@ -38,10 +40,13 @@ __all__ = [
     "atomic_path",
     "atomic_write",
     "check_output_dir",
+    "check_run_name",
     "check_writable_target",
     "deferred_interrupt",
     "dumps_json",
     "jsonable",
+    "path_argument",
+    "read_toml",
     "write_json",
 ]
 
@@ -204,3 +209,43 @@ def deferred_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
     if pending:
         raise KeyboardInterrupt
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """The table of the TOML file ``path``; a missing, unreadable or non-UTF-8 file
+    or bad TOML is a one-line ``ParameterError`` naming ``what`` and the path."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"{what} {path} does not exist") from None
+    except IsADirectoryError:
+        raise ParameterError(f"{what} {path} is a folder, not a TOML file") from None
+    except OSError as exc:
+        raise ParameterError(f"{what} {path}: cannot read it ({_why(exc)})") from None
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{what} {path} is not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{what} {path} is not valid TOML: {exc}") from None
+
+
+def path_argument(text: str) -> Path:
+    """A command-line path (``type=`` of argparse): not empty, which would mean
+    the current folder."""
+    import argparse
+
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path (give a folder or file name)")
+    return Path(text)
+
+
+def check_run_name(name: str, what: str) -> str:
+    """Refuse a run's name that would not be one folder of its own under the
+    results folder: empty, ``.`` or ``..``, or holding a path separator."""
+    if not isinstance(name, str) or name.strip() in ("", ".", "..") or any(c in name for c in "/\\\0"):
+        raise ParameterError(
+            f"{what} {name!r} must be a non-empty name without '/' or '\\' (it names a results folder)"
+        )
+    return name

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ..files import check_output_dir, check_writable_target
+from ..files import check_output_dir, check_writable_target, path_argument
 from ..params import ParameterError
 from .recorder import (
     DEFAULT_BIND,
@@ -76,7 +76,7 @@ def add_recording_args(parser: argparse.ArgumentParser) -> None:
     grp = parser.add_argument_group("Rerun recording")
     grp.add_argument(
         "--save",
-        type=Path,
+        type=path_argument,
         default=None,
         metavar="PATH",
         help="write a Rerun recording: a .rrd file for one run (trial i of several: "
@@ -176,6 +176,8 @@ def check_recording_args(
         raise ParameterError("--microscope-hz applies to a recording (--save, --connect or --serve)")
     if hz is not None and not (math.isfinite(hz) and 0 <= hz <= MAX_MICROSCOPE_HZ):
         raise ParameterError(f"--microscope-hz {hz} must be in [0, {MAX_MICROSCOPE_HZ:g}]")
+    if connect is not None and not connect.strip():
+        raise ParameterError("--connect '': an empty URL (give none for the default viewer)")
     if connect:
         check_connect_url(connect)
     if save is not None:

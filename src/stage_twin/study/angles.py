@@ -36,6 +36,7 @@ from ..sensing.sensors import Sensors
 from ..units import PER_M_MM, PER_M_UM
 
 __all__ = [
+    "ANGLE_FILES",
     "LIMITS",
     "REACHED",
     "AngleRun",
@@ -58,11 +59,19 @@ REACHED = (0.5e-6, math.radians(0.02))
 is within 0.5 um (x, y) and 0.02 deg (the DESIGN.md bar of the shooting controller)."""
 
 
+ANGLE_FILES = {"json": "angles.json", "md": "angles.md", "png": "angles.png"}
+"""The files ``write_angles`` writes in its folder, by kind."""
+
+
 def angle_targets(
     step_deg: float = 2.5, g: StageGeometry = GEOMETRY, margin: float = MoveConfig.limit_margin
 ) -> list[float]:
     """0, +-step, +-2 step, ... [deg], up to the largest |theta| for which
-    ``check_reachable`` accepts [0, 0, theta] (each sign on its own)."""
+    ``check_reachable`` accepts [0, 0, theta] (each sign on its own); ``step_deg``
+    must be in (0, the hand-rotation limit]."""
+    top = math.degrees(g.hand_rotation_limit)
+    if not (math.isfinite(step_deg) and 0 < step_deg <= top):
+        raise ParameterError(f"--step {step_deg} deg must be in (0, {top:g}] (the angular range)")
     out = [0.0]
     for sign in (1.0, -1.0):
         k = 1
@@ -226,7 +235,7 @@ def write_angles(runs: Sequence[AngleRun], out: Path) -> dict[str, Path]:
     from ..report.figures import draw_angles
 
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / "angles.json", "md": out / "angles.md", "png": out / "angles.png"}
+    paths = {k: out / v for k, v in ANGLE_FILES.items()}
     write_json(paths["json"], [dataclasses.asdict(a) for a in runs])
     lines = [format_angles(runs), ""]
     for c in dict.fromkeys(a.controller for a in runs):

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..files import atomic_path, check_output_dir, deferred_interrupt, jsonable, write_json
+from ..files import atomic_path, check_output_dir, deferred_interrupt, jsonable, read_toml, write_json
 from ..geometry import Pose
 from ..kinematics import MODEL_NAMES
 from ..loop import PLANTS, MoveConfig, MoveResult, run_move
@@ -125,10 +125,7 @@ def load_experiment(name_or_path: str) -> ExperimentSpec:
     if not path.is_file():
         known = ", ".join(sorted(p.stem for p in EXPERIMENTS_DIR.glob("*.toml")))
         raise ParameterError(f"experiment {name_or_path!r} not found (known: {known})")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, OSError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"experiment file {path} is malformed: {exc}") from None
+    raw = read_toml(path, "experiment file")
 
     def bad(key: str, why: str) -> ParameterError:
         return ParameterError(f"experiment file {path}: {key} = {raw.get(key)!r} {why}")

@@ -30,7 +30,6 @@ import itertools
 import json
 import math
 import os
-import tomllib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from ..controllers import registry
+from ..files import check_run_name, read_toml
 from ..geometry import Pose
 from ..loop import MoveConfig, run_move
 from ..params import ParameterError, TwinParams, parse_value, with_overrides
@@ -56,6 +56,7 @@ __all__ = [
     "SweepReport",
     "SweepSpec",
     "build_cases",
+    "check_sweep_folder",
     "format_rows",
     "load_sweep",
     "load_sweep_spec",
@@ -109,7 +110,12 @@ class SweepSpec:
     """Fixed overrides on top of the profile, under the swept ones."""
 
     def validate(self) -> SweepSpec:
+        check_run_name(self.name, "sweep name")
         twin_params(self.profile, dict(self.params))  # names a bad profile or fixed parameter
+        for key, items in (("experiments", self.experiments), ("controllers", self.controllers)):
+            twice = [v for v in items if items.count(v) > 1]
+            if twice:
+                raise ParameterError(f"sweep {self.name!r}: {key} names {twice[0]!r} twice")
         if not self.experiments and not self.targets:
             raise ParameterError(f"sweep {self.name!r}: give experiments or targets")
         known = experiment_names()
@@ -125,6 +131,9 @@ class SweepSpec:
         for name, values in self.grid:
             if not values:
                 raise ParameterError(f"sweep {self.name!r}: grid {name!r} is empty")
+            twice = [v for v in values if values.count(v) > 1]
+            if twice:
+                raise ParameterError(f"sweep {self.name!r}: grid {name!r} gives {twice[0]!r} twice")
             for v in values:
                 with_overrides(TwinParams(), {name: v})  # names the bad parameter and value
         for name, lo, hi in self.random:
@@ -136,6 +145,12 @@ class SweepSpec:
             with_overrides(TwinParams(), {name: hi})
         if self.random and self.samples < 1:
             raise ParameterError(f"sweep {self.name!r}: random ranges need samples >= 1")
+        if self.samples and not self.random:
+            raise ParameterError(f"sweep {self.name!r}: samples = {self.samples} needs [random] ranges")
+        swept = {n for n, _ in self.grid} | {n for n, _, _ in self.random}
+        both = sorted(swept & {n for n, _ in self.params})
+        if both:
+            raise ParameterError(f"sweep {self.name!r}: {both[0]!r} is both fixed (params) and swept")
         if len({n for n, _ in self.grid} | {n for n, _, _ in self.random}) < len(self.grid) + len(
             self.random
         ):
@@ -143,8 +158,12 @@ class SweepSpec:
         for key, v, lo in (("trials", self.trials, 1), ("seed", self.seed, 0), ("samples", self.samples, 0)):
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ParameterError(f"sweep {self.name!r}: {key} = {v!r} must be a whole number >= {lo}")
-        if not 0 < self.max_time <= 3600:
-            raise ParameterError(f"sweep {self.name!r}: max_time = {self.max_time} s must be in (0, 3600]")
+        hold = MoveConfig.hold_time
+        if not hold < self.max_time <= 3600:
+            raise ParameterError(
+                f"sweep {self.name!r}: max_time = {self.max_time} s must be longer than the "
+                f"{hold:g} s settle window and at most 3600 s"
+            )
         for t in self.targets:
             MoveConfig(target=Pose.from_user(*t)).validate()
         return self
@@ -233,12 +252,7 @@ def spec_from_grid(
 def load_sweep_spec(path: Path) -> SweepSpec:
     """A sweep from TOML; refuses unknown keys, wrong types and bad values before any case runs."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ParameterError(f"sweep file {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"sweep file {path} is not valid TOML: {exc}") from None
+    raw = read_toml(path, "sweep file")
     unknown = sorted(set(raw) - SPEC_KEYS)
     if unknown:
         raise ParameterError(
@@ -264,6 +278,11 @@ def load_sweep_spec(path: Path) -> SweepSpec:
     for k, v in rand.items():
         if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)):
             raise ParameterError(f"sweep file {path}: random {k!r} must be [low, high]")
+    max_time = raw.get("max_time", MoveConfig.max_time)
+    if isinstance(max_time, bool) or not isinstance(max_time, (int, float)):
+        raise ParameterError(f"sweep file {path}: max_time = {max_time!r} must be a number [s]")
+    if not isinstance(raw.get("name", ""), str):
+        raise ParameterError(f"sweep file {path}: name = {raw['name']!r} must be text")
     targets = seq("targets", list)
     for t in targets:
         if len(t) != 3 or not all(isinstance(x, (int, float)) for x in t):
@@ -273,13 +292,13 @@ def load_sweep_spec(path: Path) -> SweepSpec:
             name=str(raw.get("name", path.stem)),
             experiments=seq("experiments", str),
             targets=tuple(tuple(float(x) for x in t) for t in targets),  # type: ignore[misc]
-            controllers=seq("controllers", str) or (MoveConfig.controller,),
+            controllers=seq("controllers", str) if "controllers" in raw else (MoveConfig.controller,),
             grid=tuple((k, tuple(v)) for k, v in grid.items()),
             random=tuple((k, float(v[0]), float(v[1])) for k, v in rand.items()),
             samples=raw.get("samples", 0),
             trials=raw.get("trials", 1),
             seed=raw.get("seed", 0),
-            max_time=float(raw.get("max_time", MoveConfig.max_time)),
+            max_time=float(max_time),
             profile=raw.get("profile", "nominal"),
             params=tuple(fixed.items()),
         )
@@ -355,14 +374,19 @@ def _done(out_dir: Path, case: SweepCase) -> bool:
         return False
 
 
-@contextlib.contextmanager
-def _folder(out_dir: Path, spec: SweepSpec, n_cases: int, resume: bool) -> Iterator[None]:
-    """Claim ``out_dir`` for ``spec``: check what it holds, lock it, write sweep.json."""
-    from ..files import check_output_dir, write_json
+def check_sweep_folder(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
+    """Refuse ``out_dir`` (``SweepFolderError``, one line) unless it can take ``spec``:
+    a new or empty folder without ``resume``, or this sweep's folder with it."""
+    from ..files import check_output_dir
 
     check_output_dir(out_dir, "--out")
     meta = out_dir / "sweep.json"
     mine = spec.fingerprint()
+    if resume and not meta.is_file():
+        raise SweepFolderError(
+            f"--resume: --out {out_dir} holds no sweep to finish (no sweep.json): check the folder, "
+            "or start the sweep without --resume"
+        )
     if meta.is_file():
         try:
             theirs = json.loads(meta.read_text()).get("fingerprint")
@@ -379,6 +403,16 @@ def _folder(out_dir: Path, spec: SweepSpec, n_cases: int, resume: bool) -> Itera
         raise SweepFolderError(
             f"--out {out_dir} holds parts of a sweep without sweep.json: choose another folder"
         )
+
+
+@contextlib.contextmanager
+def _folder(out_dir: Path, spec: SweepSpec, n_cases: int, resume: bool) -> Iterator[None]:
+    """Claim ``out_dir`` for ``spec``: check what it holds, lock it, write sweep.json."""
+    from ..files import write_json
+
+    check_sweep_folder(out_dir, spec, resume)
+    meta = out_dir / "sweep.json"
+    mine = spec.fingerprint()
     lock = out_dir / ".lock"
     try:
         fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
@@ -469,10 +503,20 @@ def run_sweep(
 
 
 def load_sweep(out_dir: Path) -> list[dict[str, Any]]:
-    """All rows of a sweep folder, sorted by case id."""
+    """All rows of a sweep folder, sorted by case id; an unreadable part is a
+    ``SweepFolderError`` naming it (``--resume`` runs its case again)."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    rows = [r for p in sorted(Path(out_dir).glob("part-*.parquet")) for r in pq.read_table(p).to_pylist()]
+    rows = []
+    for path in sorted(Path(out_dir).glob("part-*.parquet")):
+        try:
+            rows += pq.read_table(path).to_pylist()
+        except (OSError, pa.ArrowException) as exc:
+            raise SweepFolderError(
+                f"{path} is not a readable part ({' '.join(str(exc).split())}): remove it, or run the "
+                "sweep again with --resume"
+            ) from None
     return sorted(rows, key=lambda r: r["case_id"])
 
 

@@ -38,7 +38,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -47,7 +46,7 @@ import numpy as np
 
 from ..controllers import registry
 from ..controllers.shooting import plan_moves
-from ..files import atomic_path, atomic_write, jsonable
+from ..files import atomic_path, atomic_write, check_run_name, jsonable, read_toml
 from ..geometry import Pose, check_reachable
 from ..kinematics import PassiveModel, make_model
 from ..loop import MoveConfig, MoveResult, make_plant, run_sequence
@@ -163,12 +162,7 @@ def load_tour(path: Path | str) -> TourSpec:
     """Read and check a tour TOML (``experiments/tour_tma.toml``); a bad key,
     type or value is a one-line ``ParameterError``."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"tour file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+    raw = read_toml(path, "tour file")
     where = f"{path.name}"
     unknown = sorted(set(raw) - _KEYS)
     if unknown:
@@ -203,11 +197,22 @@ def load_tour(path: Path | str) -> TourSpec:
     registry.entry(controller)
     plant = raw.get("plant", TourSpec.plant)
     start = raw.get("start", [0.0, 0.0, 0.0])
-    if not (isinstance(start, list) and len(start) == 3 and all(isinstance(v, (int, float)) for v in start)):
+    if not (
+        isinstance(start, list)
+        and len(start) == 3
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in start)
+    ):
         raise ParameterError(f"{where}: start must be [x_um, y_um, theta_deg]")
     visit = raw.get("visit", [])
     if not (isinstance(visit, list) and all(isinstance(v, str) for v in visit)):
         raise ParameterError(f"{where}: visit must be a list of core names")
+    seed = number("seed", 0, whole=True)
+    if seed < 0:
+        raise ParameterError(f"{where}: seed = {seed} must be >= 0")
+    for key in ("name", "title"):
+        if not isinstance(raw.get(key, ""), str):
+            raise ParameterError(f"{where}: {key} = {raw[key]!r} must be text")
+    check_run_name(raw.get("name", path.stem), f"{where}: name")
     spec = TourSpec(
         name=str(raw.get("name", path.stem)),
         title=str(raw.get("title", path.stem)),
@@ -220,7 +225,7 @@ def load_tour(path: Path | str) -> TourSpec:
         plant=plant,
         start=Pose.from_user(*start),
         max_time=float(number("max_time", TourSpec.max_time)),
-        seed=number("seed", 0, whole=True),
+        seed=seed,
         visit=tuple(visit),
     )
     names = [c.name for c in spec.cores()]
