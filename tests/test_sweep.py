@@ -118,13 +118,15 @@ def test_the_shipped_sweep_files_load():
         ('name = "../../escaped"\nexperiments = ["exp1"]\n', "without '/'"),
         ('name = ""\nexperiments = ["exp1"]\n', "must be a non-empty name"),
         ('name = 42\nexperiments = ["exp1"]\n', "name = 42 must be text"),
+        ('experiments = "exp1"\n', r"bad.toml: experiments must be a list of str$"),
     ],
 )
 def test_a_bad_sweep_file_is_refused_naming_the_key(tmp_path, body, needle):
     path = tmp_path / "bad.toml"
     path.write_text(body)
-    with pytest.raises(ParameterError, match=needle):
+    with pytest.raises(ParameterError, match=needle) as exc:
         load_sweep_spec(path)
+    assert str(exc.value).count("sweep file") <= 1, exc.value
 
 
 def test_random_samples_are_seeded_and_inside_their_ranges(tmp_path):

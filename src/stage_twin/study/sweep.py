@@ -302,6 +302,8 @@ def load_sweep_spec(path: Path) -> SweepSpec:
             profile=raw.get("profile", "nominal"),
             params=tuple(fixed.items()),
         )
+    except ParameterError:
+        raise  # names the file already
     except (TypeError, ValueError) as exc:
         raise ParameterError(f"sweep file {path}: {exc}") from None
     return spec.validate()
