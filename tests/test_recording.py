@@ -575,18 +575,19 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
         return found
 
     path = tmp_path / "sigint.rrd"
-    cmd = [sys.executable, "-m", "stage_twin", "move", "--target", "100", "100", "10"]
-    cmd += ["--max-time", "100", "--save", str(path)]
+    # The paper's controller never settles on this target (the step-3 corrections balance
+    # 7 um off: docs/controller.md) and meets no limit, so the move runs its whole 300 s
+    # (20 s of wall at the fastest); Exp 2's target stops at 59.7 s (the fiber leaves its
+    # range), which a Ctrl-C after the start could miss on a fast host.
+    cmd = [sys.executable, "-m", "stage_twin", "move", "--target", "100", "-50", "1"]
+    cmd += ["--max-time", "300", "--save", str(path)]
     proc = subprocess.Popen(
         cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     deadline = time.monotonic() + 30
     while not microscope_processes(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.05)  # the start (~1.5 s) ends with the microscope's process
-    # Two seconds of recording (80 ticks a second on a host busy with other work, 1,500
-    # at the fastest), well before the move stops at 59.7 s simulated (the fiber leaves
-    # its range: README, Table II), 4 s of wall after the start at the fastest.
-    time.sleep(2.0)
+    time.sleep(2.0)  # two seconds of recording (80 ticks a second on a busy host)
     children = microscope_processes(proc.pid)
     assert len(children) == 1 and os.getpgid(children[0]) != proc.pid
     os.killpg(proc.pid, signal.SIGINT)
