@@ -13,12 +13,18 @@ from __future__ import annotations
 
 import itertools
 import math
+import signal
 
 import pytest
 
 from stage_twin.controllers import Context, registry
 from stage_twin.geometry import Pose, check_reachable
 from stage_twin.params import GEOMETRY, ParameterError, TwinParams
+
+# The Ctrl-C tests need SIGINT to interrupt, in this process and in the commands they
+# start, however the suite was launched: a background job of a script starts with it
+# ignored, and a process that starts so keeps ignoring it (as the command does).
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _workspace(xs=(-10e-3, -5e-3, 0.0, 5e-3, 10e-3), thetas=(-10, -5, 0, 5, 10)) -> list[Pose]:

@@ -601,6 +601,45 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
         os.kill(children[0], 0)  # ended (and reaped) before the command exited
 
 
+@pytest.mark.slow
+def test_a_command_started_with_sigint_ignored_keeps_ignoring_it(tmp_path):
+    """A background job of a script starts with SIGINT ignored; a recorded move so
+    started runs to its end through SIGINTs (before, one that landed while a frame
+    was handed over was held and raised: exit 130 in 1 of 3)."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "stage_twin", "move", "--target", "100", "-50", "1"]
+    cmd += ["--max-time", "6", "--save", str(tmp_path / "bg.rrd")]
+    proc = subprocess.Popen(
+        cmd,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    time.sleep(1.5)
+    while proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(0.05)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and "timeout" in out and "interrupted" not in err, (out, err)
+
+
+def test_an_ignored_sigint_stays_ignored_in_a_held_block():
+    from stage_twin.files import deferred_interrupt
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with deferred_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def test_an_interrupt_while_a_scene_row_is_built_leaves_the_recording_whole(tmp_path, monkeypatch):
     """Ctrl-C lands anywhere in a tick. Landing while the scene's row is built
     (here: reading the hinges at the 9th scene tick, tick 40) must leave the

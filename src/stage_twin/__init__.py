@@ -13,12 +13,16 @@ def run() -> None:
     """The ``stage-twin`` command: ``cli.main``. A Ctrl-C while the command still
     imports (~0.25 s) is held to the end of the imports (one that a Ctrl-C
     interrupts can fail half-way: MuJoCo's does) and ends the command as one
-    later does, in one line and exit code 130, not a traceback."""
+    later does, in one line and exit code 130, not a traceback. A process
+    started with SIGINT ignored (a background job of a script) keeps ignoring it."""
     import signal
     import sys
 
     held: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda sig, frame: held.append(sig))
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    previous = signal.signal(
+        signal.SIGINT, signal.SIG_IGN if ignored else lambda sig, frame: held.append(sig)
+    )
     try:
         from .cli import main
     finally:

@@ -193,10 +193,15 @@ _holding = False
 def deferred_interrupt() -> Iterator[None]:
     """Hold SIGINT (Ctrl-C) until the block is done, then raise the
     KeyboardInterrupt it would have raised: files rewritten together stay
-    consistent. A no-op outside the main thread, and inside another such
-    block (the outermost raises, at its end)."""
+    consistent. A no-op outside the main thread, inside another such block
+    (the outermost raises, at its end), and where SIGINT is ignored (a
+    process started so, e.g. a background job of a script, stays deaf to it)."""
     global _holding
-    if _holding or threading.current_thread() is not threading.main_thread():
+    if (
+        _holding
+        or threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    ):
         yield
         return
     pending: list[Any] = []
