@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
+import stage_twin.plant.twin as twin_module
 from stage_twin.geometry import Pose, body_to_world, cross2, points_of_pose
 from stage_twin.kinematics import tip_map
 from stage_twin.loop import MoveConfig, run_move
@@ -24,20 +25,27 @@ from stage_twin.params import (
     with_overrides,
 )
 from stage_twin.plant.disturbances import BRACKET_RADIUS, bracket_point, pad_loads
-from stage_twin.plant.twin import Twin
+from stage_twin.plant.twin import CABLE_TENDONS, Twin
 from stage_twin.study.sweep import parse_param
 
 DEG = math.pi / 180
 
 # -- the nominal twin is unchanged ---------------------------------------------
+#
+# Floats from a simulation differ in their last digits between CPUs (numpy and
+# MuJoCo pick SIMD kernels at run time), so "unchanged" is tested within one
+# process: the default twin against the same twin with the disturbance code
+# present and switched off, bit for bit. The regression pins below are
+# compared within a stated tolerance.
 
 NOMINAL_TWIN_POSE = (4.8913579837189455e-06, -3.298664315212296e-06, -2.240077142993546e-05)
-"""Final pose of the default twin after 50 ticks of seeded random tip velocities
-(the run of ``test_twin.test_deterministic``), measured at commit 6d4cd10,
-before any disturbance code existed."""
+"""Regression pin: final pose [m, m, rad] of the default twin after 50 ticks of
+seeded random tip velocities (the run of ``test_twin.test_deterministic``),
+measured at commit 6d4cd10, before any disturbance code existed. Another CPU
+gives it within 4e-17 m (an AMD EPYC with AVX2: 4.891357983683422e-06)."""
 
 NOMINAL_MOVE_POSE = (-0.00014012654421323138, 0.00014019857050519646, -1.6134287302510694e-07)
-"""Regression pin: final true pose of ``run_move`` to Exp 1's target
+"""Regression pin: final true pose [m, m, rad] of ``run_move`` to Exp 1's target
 [-100 um, 100 um, 0], seed 5, 2 s, default everything. Measured at commit
 6d4cd10 as (-1.3971269431230785e-04, 1.3976316038322203e-04,
 -1.401900394752916e-08), before any disturbance code; re-measured after the
@@ -46,8 +54,23 @@ same equation, 3e-16 relative to each component), which moves the
 controller's commands in the last digit: 1.6e-16 m here; re-measured again when
 the loop stopped stepping the plant after a timed-out move's last sample (it
 simulated one 10 ms tick past ``max_time``): one tick less motion, 0.41 um
-here, the samples unchanged. Exact equality stays:
-the pin guards that the disturbance code paths change nothing when off."""
+here, the samples unchanged."""
+
+PIN_TOLERANCE_M = 1e-9
+"""How far a pinned position may be on another machine [m]: one quantum of the
+PZT sensors (1 nm, Sec. II), 400 times less than the one-tick regression above
+and 1e7 times more than the 1.7e-18 m two CPUs differ by here."""
+
+PIN_TOLERANCE_RAD = 1e-9
+"""The same for theta [rad]: 6e-8 deg, 170 times less than the pinned angle."""
+
+SWITCHED_OFF = dataclasses.replace(
+    TwinParams(),
+    cable=dataclasses.replace(CableParams(), anchor_x=0.09, anchor_y=0.01, attach_y=0.03),
+    stick_slip=StickSlipParams(),
+    friction=dataclasses.replace(FrictionParams(), model="patch"),
+)
+"""Every disturbance at zero magnitude, the cable's geometry moved: off."""
 
 
 def _nominal_twin_pose(twin: Twin) -> tuple[float, float, float]:
@@ -58,13 +81,45 @@ def _nominal_twin_pose(twin: Twin) -> tuple[float, float, float]:
     return (p.x, p.y, p.theta)
 
 
-def test_default_twin_bit_identical_to_before_disturbances():
-    assert _nominal_twin_pose(Twin(TwinParams())) == NOMINAL_TWIN_POSE
+@pytest.fixture
+def cable_tendons_loaded(monkeypatch):
+    """Twins built from here on keep the cable's tendons (at zero force)."""
+    load = twin_module._load_model
+    monkeypatch.setattr(twin_module, "_load_model", lambda *a, **kw: load(*a, **{**kw, "cable": True}))
 
 
-def test_default_move_bit_identical_to_before_disturbances():
-    r = run_move(MoveConfig(target=Pose(-100e-6, 100e-6, 0.0), max_time=2.0), seed=5)
-    assert tuple(float(v) for v in r.final_true) == NOMINAL_MOVE_POSE
+def _close(pose, pin) -> bool:
+    x, y, th = (float(v) for v in pose)
+    return (
+        abs(x - pin[0]) <= PIN_TOLERANCE_M
+        and abs(y - pin[1]) <= PIN_TOLERANCE_M
+        and abs(th - pin[2]) <= PIN_TOLERANCE_RAD
+    )
+
+
+def test_default_twin_bit_identical_with_the_disturbance_code_present_and_off(cable_tendons_loaded):
+    default = _nominal_twin_pose(Twin(TwinParams()))
+    with_code = Twin(SWITCHED_OFF)
+    assert with_code.model.ntendon == len(CABLE_TENDONS) and with_code.drive is None
+    assert _nominal_twin_pose(with_code) == default
+    assert _close(default, NOMINAL_TWIN_POSE)
+
+
+def test_default_move_bit_identical_with_the_disturbance_code_present_and_off(cable_tendons_loaded):
+    target = Pose(-100e-6, 100e-6, 0.0)
+    default = run_move(MoveConfig(target=target, max_time=2.0), seed=5)
+    with_code = run_move(MoveConfig(target=target, max_time=2.0, twin=SWITCHED_OFF), seed=5)
+    assert tuple(map(float, with_code.final_true)) == tuple(map(float, default.final_true))
+    for key in default.samples:
+        assert np.asarray(with_code.samples[key]).tobytes() == np.asarray(default.samples[key]).tobytes(), key
+    assert _close(default.final_true, NOMINAL_MOVE_POSE)
+
+
+def test_regression_pins_fail_on_a_one_tick_change():
+    """The tolerance is tight enough to see the one-tick regression of the pin's docstring."""
+    before = (-1.3971269431230785e-04, 1.3976316038322203e-04, -1.401900394752916e-08)
+    assert not _close(before, NOMINAL_MOVE_POSE)
+    assert not _close(np.add(NOMINAL_MOVE_POSE, (2 * PIN_TOLERANCE_M, 0, 0)), NOMINAL_MOVE_POSE)
 
 
 def test_disturbances_are_off_by_default():
@@ -79,7 +134,8 @@ def test_disturbances_are_off_by_default():
 
 
 def test_seed_does_not_touch_the_nominal_twin():
-    assert _nominal_twin_pose(Twin(TwinParams(), seed=12345)) == NOMINAL_TWIN_POSE
+    """The seed drives only the random disturbances, and the nominal twin has none."""
+    assert _nominal_twin_pose(Twin(TwinParams(), seed=12345)) == _nominal_twin_pose(Twin(TwinParams()))
 
 
 # -- the fiber-optic cable -----------------------------------------------------

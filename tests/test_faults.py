@@ -28,16 +28,32 @@ EXP1 = Pose.from_user(-100.0, 100.0, 0.0)
 NOMINAL_KINEMATIC = (
     (-0.00020207894341941072, 0.0002019895455679171, 6.809668736642058e-07),
     (-0.00020177545338685016, 0.0002022935502777568, 7.0732100614367965e-06),
-    "fde2140f074943be8a9ac66cf5bae641b593ebab3b5228067a2f7b61d4f4e8bc",
 )
-"""Regression pin: final true pose, final measured pose and the SHA-256 of
-every sample column (``SAMPLE_FIELDS`` in order, float64) of
+"""Regression pin: final true and final measured pose [m, m, rad] of
 ``run_move(MoveConfig(EXP1, plant="kinematic", max_time=3), seed=3)``,
 measured at commit bf3ac4b, before any fault code existed (the final true
 pose re-measured when the loop stopped stepping after a timed-out move's last
-sample: it is now that sample's; the samples and the measured pose are
-unchanged). The twin's own
-pin is ``test_disturbances.NOMINAL_MOVE_POSE``."""
+sample: it is now that sample's; the measured pose is unchanged). Another CPU
+gives them within 3e-19 m and 2e-16 rad (an AMD EPYC with AVX2: theta
+6.809668736640026e-07). The twin's own pin is
+``test_disturbances.NOMINAL_MOVE_POSE``."""
+
+PIN_TOLERANCE = (1e-9, 1e-9, 1e-9)
+"""[m, m, rad]: one quantum of the PZT sensors (1 nm, Sec. II) for x and y,
+6e-8 deg for theta; a regression that moves the run by one tick moves it by
+tenths of a micrometre."""
+
+PRESENT_BUT_SILENT = SensorFaultParams(
+    dropout_probability=1e-300,
+    dropout_duration=0.05,
+    spike_probability=1e-300,
+    spike_magnitude=50e-6,
+    stuck_encoder="x_q",
+    stuck_time=3600.0,
+)
+"""Dropouts, spikes and a stuck encoder all built and drawing their random
+numbers every tick, none of which can fire within a move (the encoder
+sticks after the run's end)."""
 
 
 def _run(overrides: dict | None = None, seed: int = 1, **config) -> object:
@@ -72,12 +88,20 @@ def test_faults_are_off_by_default_and_build_nothing():
     assert SensorFaultParams.typical().enabled
 
 
-def test_default_run_bit_identical_to_before_faults():
-    r = run_move(MoveConfig(target=EXP1, plant="kinematic", max_time=3.0), seed=3)
-    assert tuple(map(float, r.final_true)) == NOMINAL_KINEMATIC[0]
-    assert tuple(map(float, r.final_measured)) == NOMINAL_KINEMATIC[1]
-    assert _digest(r.samples) == NOMINAL_KINEMATIC[2]
-    assert r.samples["valid"].all()  # the jump test never fires on a nominal run
+def test_default_run_bit_identical_with_the_fault_code_present_and_silent():
+    """Built faults that never fire draw from their own seed streams, so they
+    change nothing: the same bits as the run with no fault code at all."""
+    config = MoveConfig(target=EXP1, plant="kinematic", max_time=3.0)
+    default = run_move(config, seed=3)
+    twin = dataclasses.replace(TwinParams(), sensor_faults=PRESENT_BUT_SILENT)
+    assert len(make_faults(twin, np.random.SeedSequence(0))) == 3
+    silent = run_move(dataclasses.replace(config, twin=twin), seed=3)
+    assert tuple(map(float, silent.final_true)) == tuple(map(float, default.final_true))
+    assert tuple(map(float, silent.final_measured)) == tuple(map(float, default.final_measured))
+    assert _digest(silent.samples) == _digest(default.samples)
+    assert default.samples["valid"].all()  # the jump test never fires on a nominal run
+    for got, pin in zip((default.final_true, default.final_measured), NOMINAL_KINEMATIC):
+        assert np.all(np.abs(np.asarray(got, float) - pin) <= PIN_TOLERANCE), (got, pin)
 
 
 @pytest.mark.parametrize(

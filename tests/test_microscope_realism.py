@@ -8,7 +8,6 @@ frame is rejected with a reason."""
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 
 import numpy as np
@@ -34,10 +33,17 @@ IDEAL_I_ROWS = {
     (100.0, 100.0, 10.0): (99.93379699003528, 99.9539562786914, 9.997655769606357),
     (100.0, 100.0, -10.0): (99.98937690085855, 100.03578743220598, -10.003592044713299),
 }
-"""Regression pin: ``measure_result`` at the paper's targets with the default
-twin, and the SHA-256 of the image at [100 um, 100 um, 10 deg] below,
-measured at commit bf3ac4b, before the microscope had parameters."""
-IDEAL_IMAGE_SHA256 = "347a5da8770a2ad8d3e163800ec5f067e54bf79c0d532a01612acd6ca86b02ac"
+"""Regression pin: ``measure_result`` (um, um, deg) at the paper's targets with
+the default twin, measured at commit bf3ac4b, before the microscope had
+parameters; compared within ``I_ROW_TOLERANCE`` (the image is rendered by
+whatever OpenGL the machine has, and its floats by whatever SIMD kernels)."""
+
+I_ROW_TOLERANCE = (0.01, 0.01, 1e-4)
+"""(um, um, deg): a tenth of the 0.1 um settle band, a hundredth of the
+paper's smallest I-row spread (Table II, 0.42 um)."""
+
+SWITCHED_OFF = dataclasses.replace(MicroscopeParams(), tissue_feature=40e-6, texture_seed=7)
+"""No texture, blur, noise or vignetting; the texture's own fields moved: off."""
 
 
 @pytest.fixture(scope="module")
@@ -60,14 +66,18 @@ class _Result:
 
 def test_default_microscope_is_the_ideal_image(twin):
     assert not TwinParams().microscope.enabled and TwinParams().microscope.scale_error == 0
-    assert MicroscopeParams.typical().enabled
+    assert MicroscopeParams.typical().enabled and not SWITCHED_OFF.enabled
     for target, pinned in IDEAL_I_ROWS.items():
-        assert measure_result(_Result(target)) == pinned
+        got = measure_result(_Result(target))
+        assert measure_result(_Result(target, SWITCHED_OFF)) == got
+        assert np.all(np.abs(np.subtract(got, pinned)) <= I_ROW_TOLERANCE), (got, pinned)
     scope = microscope_for(twin)
     twin.set_pose(Pose.from_user(100.0, 100.0, 10.0))
     img = scope.render(twin.data)
-    assert hashlib.sha256(img.tobytes()).hexdigest() == IDEAL_IMAGE_SHA256
     assert form_image(img, MicroscopeParams()) is img
+    off = Twin(TwinParams(microscope=SWITCHED_OFF))
+    off.set_pose(Pose.from_user(100.0, 100.0, 10.0))
+    assert np.array_equal(microscope_for(off).render(off.data), img)
 
 
 @pytest.mark.parametrize(
