@@ -9,6 +9,11 @@ typical cable and stick-slip drive; a pads4 stage) for ``--max-time``
 simulated seconds each, and stores or compares, bit for bit, every result's
 final true and measured pose, outcome, settle time and every per-tick sample
 column. Exits 1 on the first difference it reports (all are listed).
+
+Bit for bit holds on one machine only: the file records the machine's
+floating-point signature (``stage_twin.machine.float_signature``), and
+``--check`` against a file from another machine (or numpy SIMD level) is
+refused with exit 2: record the baseline again there.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import dataclasses
+import json
 import sys
 from typing import Any
 
@@ -23,8 +29,11 @@ import numpy as np
 
 from stage_twin.controllers import registry
 from stage_twin.loop import MoveConfig, MoveResult, run_move
+from stage_twin.machine import float_signature
 from stage_twin.params import CableParams, FrictionParams, StickSlipParams, TwinParams
 from stage_twin.study.experiments import TABLE2, load_experiment, trial_config, trial_seeds
+
+MACHINE_KEY = "_machine"
 
 
 def cases(max_time: float) -> list[tuple[str, MoveConfig, int]]:
@@ -97,14 +106,21 @@ def main() -> int:
     ap.add_argument("--max-time", type=float, default=30.0, help="simulated seconds per move at most")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
+    here = json.dumps(float_signature(), sort_keys=True)
+    if args.check:
+        with np.load(args.check) as f:
+            there = str(f[MACHINE_KEY]) if MACHINE_KEY in f.files else "unknown"
+        if there != here:
+            print(f"{args.check} was recorded on another machine ({there}; here {here}): save it again here")
+            return 2
     flat = run_all(args.max_time, args.workers)
     moves = {k.split("|")[0] for k in flat}
     if args.save:
-        np.savez(args.save, **flat)
+        np.savez(args.save, **flat, **{MACHINE_KEY: np.array(here)})
         print(f"saved {len(moves)} moves to {args.save}")
         return 0
     with np.load(args.check) as f:
-        before = {k: f[k] for k in f.files}
+        before = {k: f[k] for k in f.files if k != MACHINE_KEY}
     diffs = compare(before, flat)
     for d in diffs:
         print("DIFFERENT", d)
