@@ -1,5 +1,6 @@
 """The microscope's frames process (``stage_twin.report.frames``) on its own."""
 
+import time
 from pathlib import Path
 
 import mujoco
@@ -78,7 +79,19 @@ os._exit(0)
 """
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and done.stderr == "", done.stderr
-    # run() returns once every holder of the stderr pipe has closed it: the process ended
-    # (gone, or a zombie for init to reap).
+    # run() returns once every holder of the stderr pipe has closed it: the process is
+    # ending. It closes its files before it is gone (or a zombie for init to reap), so
+    # on a loaded machine it may still be "R" for a moment: wait for it (not a time limit
+    # on the test; 60 s only so that a process that never ends fails it).
     stat = Path(f"/proc/{int(done.stdout)}/stat")
-    assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    deadline = time.monotonic() + 60
+    while stat.exists() and _state(stat) != "Z" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not stat.exists() or _state(stat) == "Z"
+
+
+def _state(stat: Path) -> str:
+    try:
+        return stat.read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return "gone"

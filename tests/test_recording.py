@@ -766,16 +766,17 @@ class _StopsTheMicroscope(RerunRecorder):
         if self._tick == 30:
             self._log_frames(wait=True)  # the frames of ticks 0, 4, ..., 28 are back
             os.kill(self._frames._child.proc.pid, signal.SIGSTOP)  # stuck: it answers no more
+            # Only now the short wait: up to here a loaded machine may take seconds a frame.
+            self._frames.WAIT_TIMEOUT = 1.0
 
 
 def test_a_microscope_process_that_stops_answering_is_given_up_once(tmp_path, monkeypatch):
     """The microscope's process stops at tick 30 (SIGSTOP): the recorder waits for
-    the oldest frame ``WAIT_TIMEOUT`` (here 1 s) once the queue is full, then gives
-    the process up (killed), logs one WARN and records the run to the end without
-    images; it starts no other process."""
+    the oldest frame ``WAIT_TIMEOUT`` (here 1 s from then on) once the queue is full,
+    then gives the process up (killed), logs one WARN and records the run to the end
+    without images; it starts no other process."""
     from stage_twin.report import frames
 
-    monkeypatch.setattr(frames.Frames, "WAIT_TIMEOUT", 1.0)
     frames._end_idle()
     started = []
     real_init = frames._Child.__init__
