@@ -587,7 +587,7 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
     deadline = time.monotonic() + 30
     while not microscope_processes(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.05)  # the start (~1.5 s) ends with the microscope's process
-    time.sleep(2.0)  # two seconds of recording (80 ticks a second on a busy host)
+    time.sleep(2.0)  # two seconds of recording: 80-150 ticks here, 81 under a load of 10
     children = microscope_processes(proc.pid)
     assert len(children) == 1 and os.getpgid(children[0]) != proc.pid
     os.killpg(proc.pid, signal.SIGINT)
@@ -595,7 +595,9 @@ def test_sigint_to_the_command_keeps_every_frame_and_ends_the_microscope_process
     assert (proc.returncode, err, out) == (130, "stage-twin: interrupted\n", ""), out[-500:]
     temporal, _static, _ = read_rrd(path)
     ticks, _x = series(temporal, "/state/x_um")
-    assert len(ticks) > 100, len(ticks)
+    # At least two frames (ticks 0 and 10) before the Ctrl-C: 5.5 ticks a second, a
+    # machine 15 times slower than this one under a load of 10, still gives them.
+    assert len(ticks) > 10, len(ticks)
     assert temporal["/microscope/image"]["tick"] == list(range(0, ticks[-1] + 1, 10))
     with pytest.raises(ProcessLookupError):
         os.kill(children[0], 0)  # ended (and reaped) before the command exited
