@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -34,11 +34,11 @@ from .controllers.base import Context, Status
 from .geometry import Pose, check_reachable, limit_violation
 from .kinematics import MODEL_NAMES, PassiveModel, make_model
 from .params import ParameterError, TwinParams
-from .plant.base import Plant, SimulationError
+from .plant.base import Plant, SimulationError, TruthSample
 from .plant.kinematic import KinematicPlant
 from .plant.twin import Twin
 from .sensing.faults import FiberDrift, FiberDropout, FiberSpikes, SensorFault, StuckEncoder, apply_faults
-from .sensing.observer import JumpLimits, Observer
+from .sensing.observer import Estimate, JumpLimits, Observer
 from .sensing.sensors import SensorRangeError, Sensors
 from .units import PER_M_UM
 
@@ -53,6 +53,7 @@ __all__ = [
     "make_plant",
     "run_move",
     "run_sequence",
+    "ticks",
 ]
 
 OUTCOMES = (
@@ -429,15 +430,72 @@ def _drive(
     wall0: float,
     start: Pose | None,
 ) -> MoveResult:
-    """The tick loop of one move on ``rig``: from ``start`` set on the plant
-    (``Plant.set_pose``), or with None from the plant's present state."""
+    """One move on ``rig`` with the controller of ``config``: drives ``ticks``,
+    giving the controller each valid estimate (an invalid one holds the tips)."""
     params = config.twin
-    plant, sensors, faults, observer = rig.plant, rig.sensors, rig.faults, rig.observer
     context = Context(
-        rig.model, params.geometry, params.servo.max_speed, params.control_period, sensors.fiber_range()
+        rig.model, params.geometry, params.servo.max_speed, params.control_period, rig.sensors.fiber_range()
     )
     controller = registry.build(config.controller, config.controller_config, context)
     controller.reset(config.target)
+    steps = ticks(config, seed, rig, controller, recorder, wall0, start)
+    update, hold = controller.update, np.zeros(2)
+    try:
+        t, estimate, _, _ = next(steps)
+        while True:
+            try:
+                u = update(estimate, t) if estimate.valid else hold
+            except (SimulationError, SensorRangeError, ValueError) as exc:
+                # ends the move as it did inside the tick loop (StopIteration)
+                t, estimate, _, _ = steps.throw(exc)
+                continue
+            t, estimate, _, _ = steps.send(u)
+    except StopIteration as stop:
+        result: MoveResult = stop.value
+    return result
+
+
+class _External:
+    """The controller's place in ``ticks`` when the tip velocities come from
+    outside (``stage_twin.gym``): no status signals, nothing to describe."""
+
+    status = Status(phase=0)
+
+    def describe(self) -> dict[str, Any]:
+        return {}
+
+
+EXTERNAL = _External()
+"""``ticks``'s ``controller`` when the caller sends the tip velocities itself."""
+
+
+Tick = tuple[float, Estimate, TruthSample, bool]
+"""What ``ticks`` yields each control period: (t [s], the observer's estimate,
+the plant's ground truth, whether this is the move's last tick)."""
+
+
+def ticks(
+    config: MoveConfig,
+    seed: int,
+    rig: _Rig,
+    controller: Any,
+    recorder: Recorder | None,
+    wall0: float,
+    start: Pose | None,
+) -> Generator[Tick, np.ndarray, MoveResult]:
+    """The tick loop of one move on ``rig``, steppable: from ``start`` set on the
+    plant (``Plant.set_pose``), or with None from the plant's present state.
+    Each control period it reads the sensors, runs the observer and the
+    move's checks (settle band, divergence, limits, sensor faults, time),
+    yields a ``Tick`` and takes the tip velocities [m/s] to hold for the
+    period (``send``; on an invalid estimate the tips hold still whatever is
+    sent); after the last tick's velocities it returns the ``MoveResult``
+    (``StopIteration.value``). A ``SimulationError``, ``SensorRangeError`` or
+    ``ValueError`` thrown in (``throw``) ends the move as one raised inside.
+    ``controller`` gives each row its ``status`` and the result its
+    ``describe()`` (``EXTERNAL`` when the velocities come from outside)."""
+    params = config.twin
+    plant, sensors, faults, observer = rig.plant, rig.sensors, rig.faults, rig.observer
     names = [*SAMPLE_FIELDS, *(f"ctl_{k}" for k in controller.status.signals())]
     n_ticks = round(config.max_time / params.control_period)
     rows = np.empty((n_ticks + 1, len(names)))  # one row per tick, the columns of ``names``
@@ -468,10 +526,59 @@ def _drive(
             t = plant.sim_time
             meas = apply_faults(faults, sensors.read(truth.tips, truth.y_qb), t)
             estimate = observer.estimate(meas)
-            u = controller.update(estimate, t) if estimate.valid else hold
-            status = controller.status
             pose, tips = estimate.pose, meas.tips
             err = (tx - pose.x, ty - pose.y, tth - pose.theta)  # target - measured pose
+            # The move's checks (they read the estimate and the truth, not the velocities):
+            # ``stop`` is (reason, outcome, converged) when this tick ends the move.
+            stop: tuple[str, str, bool] | None = None
+            if not estimate.valid:
+                invalid_ticks += 1
+                if invalid_ticks >= fault_ticks:
+                    stop = (f"stopped: sensor fault: {estimate.fault}", "sensor_fault", False)
+            else:
+                invalid_ticks = 0
+                last_valid = (pose.x, pose.y, pose.theta)
+                errs.push(err)
+                # A latest error beyond near_band fails the test (|e| <= |mean| + |e - mean|):
+                # the window's mean is taken only within it.
+                near = max(abs(err[0]), abs(err[1])) < near_band[0] and abs(err[2]) < near_band[1]
+                in_band = errs.full and near
+                if in_band:
+                    m_x, m_y, m_theta = errs.mean().tolist()  # the mean error over the window
+                    in_band = (
+                        abs(m_x) < band[0]
+                        and abs(m_y) < band[0]
+                        and abs(m_theta) < band[1]
+                        and max(abs(err[0] - m_x), abs(err[1] - m_y)) < jump[0]
+                        and abs(err[2] - m_theta) < jump[1]
+                    )
+                if not in_band:
+                    settle_since = math.nan
+                elif math.isnan(settle_since):
+                    settle_since = t - config.hold_time
+                if in_band and t - settle_since >= 2 * config.hold_time:
+                    stop = ("settled", "settled", True)
+                elif abs(err[2]) > e_theta0 + config.divergence:
+                    stop = (
+                        f"diverged: rotation error grew from {math.degrees(e_theta0):.3f} to "
+                        f"{math.degrees(abs(err[2])):.3f} deg",
+                        "diverged",
+                        False,
+                    )
+                else:
+                    limit = limit_violation(
+                        truth.tips, truth.x_pb, truth.y_qb, params.geometry, config.limit_margin
+                    )
+                    if limit:
+                        stop = (
+                            f"stopped at a hardware limit: {limit}",
+                            "stroke_end" if "stroke" in limit else "guide_end",
+                            False,
+                        )
+            u = yield (t, estimate, truth, stop is not None or tick == n_ticks)
+            if not estimate.valid:
+                u = hold
+            status = controller.status
             row = rows[n_rows]  # in the order of SAMPLE_FIELDS
             row[: len(SAMPLE_FIELDS)] = (
                 t,
@@ -497,48 +604,8 @@ def _drive(
             n_rows += 1
             if recorder is not None:
                 recorder.tick(dict(zip(names, row.tolist())), status)
-            if not estimate.valid:
-                invalid_ticks += 1
-                if invalid_ticks >= fault_ticks:
-                    reason, outcome = f"stopped: sensor fault: {estimate.fault}", "sensor_fault"
-                    break
-                if tick < n_ticks:
-                    plant.step(hold)
-                continue
-            invalid_ticks = 0
-            last_valid = (pose.x, pose.y, pose.theta)
-            errs.push(err)
-            # A latest error beyond near_band fails the test (|e| <= |mean| + |e - mean|):
-            # the window's mean is taken only within it.
-            near = max(abs(err[0]), abs(err[1])) < near_band[0] and abs(err[2]) < near_band[1]
-            in_band = errs.full and near
-            if in_band:
-                m_x, m_y, m_theta = errs.mean().tolist()  # the mean error over the window
-                in_band = (
-                    abs(m_x) < band[0]
-                    and abs(m_y) < band[0]
-                    and abs(m_theta) < band[1]
-                    and max(abs(err[0] - m_x), abs(err[1] - m_y)) < jump[0]
-                    and abs(err[2] - m_theta) < jump[1]
-                )
-            if not in_band:
-                settle_since = math.nan
-            elif math.isnan(settle_since):
-                settle_since = t - config.hold_time
-            if in_band and t - settle_since >= 2 * config.hold_time:
-                reason, outcome, converged = "settled", "settled", True
-                break
-            if abs(err[2]) > e_theta0 + config.divergence:
-                outcome = "diverged"
-                reason = (
-                    f"diverged: rotation error grew from {math.degrees(e_theta0):.3f} to "
-                    f"{math.degrees(abs(err[2])):.3f} deg"
-                )
-                break
-            limit = limit_violation(truth.tips, truth.x_pb, truth.y_qb, params.geometry, config.limit_margin)
-            if limit:
-                reason = f"stopped at a hardware limit: {limit}"
-                outcome = "stroke_end" if "stroke" in limit else "guide_end"
+            if stop is not None:
+                reason, outcome, converged = stop
                 break
             if tick < n_ticks:  # the last sample ends the move: nothing is stepped after it
                 plant.step(u)
