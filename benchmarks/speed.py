@@ -34,7 +34,21 @@ control tick):
   (fresh ``--out`` in a temporary folder), and the parallel efficiency
   serial / (2 x parallel); first the machine's own ceiling for it: the speed
   of each of two bare ``mj_step`` processes stepping at once over one alone;
-  for a sweep also what its cases allow (``schedule_bound``).
+  for a sweep also what its cases allow (``schedule_bound``);
+* gym (extra ``[gym]``): steps per second of the Gymnasium environment
+  (``gymnasium.make("stage_twin.gym:StageTwin-v0")`` and the kinematic id; one
+  step = one 10 ms control period) driven by a registered controller as its
+  policy (``ControllerPolicy``), from ``reset`` to the episode's end, per CPU
+  second of the process (robust to a shared machine's load), against
+  the closed loop's ticks per second of ``run_move`` on the same twin, target,
+  seed and controller, interleaved runs, medians, and their ratio (the
+  target: >= 0.9); also the env alone, replaying the loop's own tip
+  velocities (no controller in the step);
+* mda (extra ``[mm]``): an MDA of stage positions through pymmcore-plus's
+  ``UniMMCore`` on the twin's devices (``stage_twin.mm``): wall time per
+  position, the move's own wall time (``MoveResult.wall_time``) and the
+  overhead per position (engine, busy polling, the camera's frame), and the
+  camera's snap alone.
 
 A benchmark prints numbers; it asserts nothing about speed. The machine may be
 shared: compare the ratios measured side by side in one run, and read the
@@ -82,7 +96,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import planner  # benchmarks/planner.py, beside this file
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("physics", "loop", "planner", "memory", "parallel")
+SECTIONS = ("physics", "loop", "planner", "memory", "parallel", "gym", "mda")
 U = (1e-4, 5e-5)
 """The constant tip velocities of the bare cases [m/s] (0.1 and 0.05 mm/s)."""
 TARGET = Pose.from_user(100, 100, 10)
@@ -507,6 +521,164 @@ def section_loop(s: Settings, rep: Report, tmp: Path) -> None:
         rep.add(Figure("loop", f"{k}: time in mj_step / wall, same runs", statistics.median(share), "x"))
 
 
+# -- gym ------------------------------------------------------------------
+def env_episode(
+    env: Any, policy: Any, seed: int, target: list[float], replay: Any = None
+) -> tuple[int, float]:
+    """(steps, CPU s of this process from reset to the episode's end) of ``policy`` on ``env``,
+    or with ``policy`` None of the actions ``replay`` (the loop's own velocities over the speed limit)."""
+    t0 = time.process_time()
+    obs, info = env.reset(seed=seed, options={"target": target})
+    n = 0
+    if policy is None:
+        for a in replay:
+            obs, _, terminated, truncated, info = env.step(a)
+            n += 1
+            if terminated or truncated:
+                break
+    else:
+        policy.reset(env)
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy(obs, info))
+            n += 1
+            if terminated or truncated:
+                break
+    return n, time.process_time() - t0
+
+
+def section_gym(s: Settings, rep: Report) -> None:
+    try:
+        import gymnasium
+
+        from stage_twin.gym import ENV_IDS, ControllerPolicy
+    except ImportError:
+        rep.skipped.append("gym: gymnasium is not installed (pip install -e '.[gym]')")
+        return
+    seconds = s.loop_seconds
+    print(
+        f"\n== gym: environment steps/s vs the closed loop's ticks/s, Exp 2's target, {seconds:g} s "
+        f"simulated per episode (or until it ends), seed 0, {s.loop_repeats + 1} interleaved runs, median; "
+        "both per CPU second of this process (a shared machine's load moves wall times by tens of %), "
+        "from building the plant (run_move / reset) to the end; env through gymnasium.make's wrappers"
+    )
+    target = TARGET.to_user()
+    for plant in ("twin", "kinematic"):
+        model = MoveConfig.model
+        env = gymnasium.make(f"stage_twin.gym:{ENV_IDS[plant]}", model=model, max_time=seconds)
+        for controller in ("sliding_mode", "shooting"):
+            config = MoveConfig(
+                target=TARGET, plant=plant, model=model, controller=controller, max_time=seconds
+            )
+            policy = ControllerPolicy(controller)
+            run_move(dataclasses.replace(config, max_time=1.5), 0)  # warm-up (lazy imports, first calls)
+            env_episode(env, policy, 0, target)
+            loop_rates, env_rates, replay_rates = [], [], []
+            for _ in range(s.loop_repeats + 1):
+                t0 = time.process_time()
+                r = run_move(config, 0)
+                loop_rates.append(len(r.samples["t"]) / (time.process_time() - t0))
+                n, wall = env_episode(env, policy, 0, target)
+                env_rates.append((n + 1) / wall)
+                speed = config.twin.servo.max_speed
+                actions = np.stack([r.samples["u1"], r.samples["u2"]], axis=1)[:-1] / speed
+                n, wall = env_episode(env, None, 0, target, actions)
+                replay_rates.append((n + 1) / wall)
+            loop, stepped, replay = (statistics.median(v) for v in (loop_rates, env_rates, replay_rates))
+            dt = config.twin.control_period
+            rep.add(
+                Figure("gym", f"{plant}: run_move, {controller}", loop, "ticks/CPU s", real_time=loop * dt)
+            )
+            rep.add(
+                Figure(
+                    "gym",
+                    f"{plant}: env steps, {controller} as its policy",
+                    stepped,
+                    "steps/CPU s",
+                    ratio=stepped / loop,
+                    ratio_to="the loop's ticks/s",
+                    real_time=stepped * dt,
+                )
+            )
+            rep.add(
+                Figure(
+                    "gym",
+                    f"{plant}: env steps, the loop's velocities replayed ({controller})",
+                    replay,
+                    "steps/CPU s",
+                    ratio=replay / loop,
+                    ratio_to="the loop's ticks/s",
+                    real_time=replay * dt,
+                )
+            )
+        env.close()
+
+
+# -- mda ------------------------------------------------------------------
+MDA_POSITIONS = ((-100.0, 100.0), (100.0, 100.0), (100.0, -100.0))
+"""Stage positions of the MDA section [um] (Table II's (x, y) targets and one more)."""
+
+
+def _frame_move(moves: list[Any], stage: Any, *_: Any) -> None:
+    """At each frame of the MDA, the result of the move that brought the stage there."""
+    moves.append(stage.result)
+
+
+def section_mda(s: Settings, rep: Report) -> None:
+    try:
+        import useq
+        from pymmcore_plus.experimental.unicore import UniMMCore
+
+        from stage_twin import mm
+    except ImportError:
+        rep.skipped.append("mda: pymmcore-plus / useq-schema are not installed (pip install -e '.[mm]')")
+        return
+    positions = MDA_POSITIONS[:2] if s is QUICK or not s.whole_moves else MDA_POSITIONS
+    print(
+        f"\n== mda: core.mda.run of {len(positions)} stage positions {list(positions)} um through "
+        "pymmcore-plus's UniMMCore on stage_twin.mm's devices (shooting_path, 480 px camera), "
+        "once per plant; overhead = (MDA wall - the moves' own wall) / positions"
+    )
+    for plant in ("twin", "kinematic"):
+        core = UniMMCore()
+        devices = mm.load_devices(core, plant=plant)
+        moves: list[Any] = []
+        core.mda.events.frameReady.connect(partial(_frame_move, moves, devices.stage))
+        core.snapImage()  # the renderer's first frame, not timed
+        t0 = time.perf_counter()
+        core.mda.run(useq.MDASequence(stage_positions=tuple(useq.Position(x=x, y=y) for x, y in positions)))
+        wall = time.perf_counter() - t0
+        own = [m.wall_time for m in moves]
+        n = len(positions)
+        snaps = []
+        for _ in range(5):
+            t1 = time.perf_counter()
+            core.snapImage()
+            core.getImage()
+            snaps.append(time.perf_counter() - t1)
+        core.unloadAllDevices()
+        settled = sum(m.converged for m in moves)
+        rep.add(
+            Figure("mda", f"{plant}: MDA wall per position", wall / n, "s", note=f"{settled}/{n} settled")
+        )
+        rep.add(Figure("mda", f"{plant}: the move's own wall per position", sum(own) / n, "s"))
+        over = (wall - sum(own)) / n
+        rep.add(
+            Figure(
+                "mda",
+                f"{plant}: MDA overhead per position",
+                over * 1e3,
+                "ms",
+                ratio=over / (sum(own) / n),
+                ratio_to="the move's own time",
+            )
+        )
+        rep.add(
+            Figure(
+                "mda", f"{plant}: camera snapImage + getImage (480 px)", statistics.median(snaps) * 1e3, "ms"
+            )
+        )
+
+
 # -- planner --------------------------------------------------------------
 def section_planner(s: Settings, rep: Report) -> None:
     repeats = s.plan_repeats
@@ -889,6 +1061,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 section_planner(s, rep)
             elif sec == "memory":
                 section_memory(s, rep, tmp)
+            elif sec == "gym":
+                section_gym(s, rep)
+            elif sec == "mda":
+                section_mda(s, rep)
             elif sec == "parallel":
                 if not s.parallel:
                     rep.skipped.append("parallel (Table II and sweep timings): --quick")

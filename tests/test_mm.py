@@ -237,3 +237,15 @@ def test_a_stopped_stage_needs_homing(core):
     core.setXYPosition(10.0, 0.0)  # accepted again
     devices.stage.stop()
     assert math.isfinite(core.getXYPosition()[0])
+
+
+def test_mda_on_its_own_thread(core):
+    """``core.run_mda`` (the MDA on a thread of its own, as a GUI runs it): the camera
+    renders on that thread (a GL context is current in one thread)."""
+    devices = mm.load_devices(core, plant="kinematic", camera_size=96)
+    core.snapImage()  # a renderer on this thread first
+    frames = []
+    core.mda.events.frameReady.connect(lambda img, ev, meta: frames.append((img.copy(), ev)))
+    core.run_mda(useq.MDASequence(stage_positions=[(0.0, 0.0), (60.0, 20.0)])).join()
+    assert len(frames) == 2 and frames[0][0].shape == (96, 96)
+    assert_in_band(devices.true_pose().to_user(), 60.0, 20.0)

@@ -63,6 +63,7 @@ import math
 import threading
 import time
 from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -213,8 +214,7 @@ class TwinStage:
             self._error = f"move to {config.target.to_user()} failed: {type(exc).__name__}: {exc}"
             self.stopped = str(exc)
             return
-        if result is None:  # stopped (``stop``): the tips hold where they are
-            self._error = f"move to {_user(config.target)} stopped before it ended"
+        if result is None:  # stopped (``stop``): the tips hold where they are; not an error
             return
         self.result = result
         if np.all(np.isfinite(result.final_measured)):
@@ -339,6 +339,11 @@ class TwinCamera(SimpleCameraDevice):
         self._exposure = REFERENCE_EXPOSURE_MS
         self._binning = 1
         self._scope: Any = None
+        # Every frame is rendered on this one thread: a GL context is current in one thread, and
+        # the MDA may snap on a thread of its own (``core.run_mda``) that ends with it.
+        self._render: ThreadPoolExecutor | None = ThreadPoolExecutor(
+            1, thread_name_prefix="TwinCamera-render"
+        )
         self._rng = np.random.default_rng(frame_seed(stage.seed))
         super().__init__()
         self.set_property_allowed_values("Binning", BINNINGS)
@@ -372,9 +377,14 @@ class TwinCamera(SimpleCameraDevice):
 
     def um_per_px(self) -> float:
         """The unbinned pixel's size on the sample [um] (the microscope's camera model)."""
-        return float(self._microscope().camera.um_per_px)
+        from .sensing.microscope import camera_model
+
+        with self.stage.lock:
+            model, _ = self.stage.render_target()
+        return float(camera_model(model, self.size).um_per_px)
 
     def _microscope(self) -> Any:
+        """The Microscope on the stage's model (on the render thread)."""
         from .sensing.microscope import Microscope
 
         with self.stage.lock:
@@ -387,6 +397,11 @@ class TwinCamera(SimpleCameraDevice):
 
     def image(self) -> np.ndarray:
         """The frame as the camera forms it now (binned, full sensor), uint8."""
+        if self._render is None:
+            raise RuntimeError("the camera is shut down")
+        return self._render.submit(self._form).result()
+
+    def _form(self) -> np.ndarray:
         from .sensing.microscope import form_image
 
         scope = self._microscope()
@@ -414,9 +429,15 @@ class TwinCamera(SimpleCameraDevice):
         return {"twin_true_pose": [x, y, th]}
 
     def shutdown(self) -> None:
-        if self._scope is not None:
-            self._scope.close()
-            self._scope = None
+        def close() -> None:
+            if self._scope is not None:
+                self._scope.close()
+                self._scope = None
+
+        if self._render is not None:
+            self._render.submit(close).result()
+            self._render.shutdown()
+            self._render = None
 
 
 @dataclasses.dataclass
