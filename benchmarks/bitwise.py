@@ -116,7 +116,7 @@ def main() -> int:
     flat = run_all(args.max_time, args.workers)
     moves = {k.split("|")[0] for k in flat}
     if args.save:
-        np.savez(args.save, **flat, **{MACHINE_KEY: np.array(here)})
+        np.savez(args.save, **{**flat, MACHINE_KEY: np.array(here)})
         print(f"saved {len(moves)} moves to {args.save}")
         return 0
     with np.load(args.check) as f:

@@ -7,6 +7,7 @@ result recorded elsewhere is compared within a tolerance (README,
 
 from __future__ import annotations
 
+import importlib
 import platform
 from pathlib import Path
 
@@ -24,8 +25,7 @@ def cpu_model() -> str:
 
 def numpy_simd() -> list[str]:
     """numpy's run-time SIMD targets in use beyond its baseline (``np.show_runtime``'s "found")."""
-    from numpy._core import _multiarray_umath as um
-
+    um = importlib.import_module("numpy._core._multiarray_umath")  # private, hence no stubs
     return [t for t in um.__cpu_dispatch__ if um.__cpu_features__.get(t)]
 
 
