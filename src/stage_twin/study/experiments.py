@@ -229,9 +229,10 @@ def ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-WORKER_MODULES = ("stage_twin.study.sweep",)
-"""What a worker imports to run a trial or a sweep case (the loop, MuJoCo,
-the controllers): imported once in the fork server (``start_worker_server``)."""
+WORKER_MODULES = ("stage_twin.study.lifeline", "stage_twin.study.sweep")
+"""What the fork server imports (``start_worker_server``): the watcher that
+ends it with the command (``lifeline``), then what a worker needs to run a
+trial or a sweep case (the loop, MuJoCo, the controllers)."""
 
 
 def start_worker_server() -> None:
@@ -240,31 +241,48 @@ def start_worker_server() -> None:
     workers start with them loaded (a command may call this first thing; every
     pool calls it). The server is started ignoring Ctrl-C, as its workers do
     (``ignore_sigint``): a Ctrl-C while it imports is the command's (it killed
-    the server before: a broken pool and tracebacks)."""
+    the server before: a broken pool and tracebacks). The server and every
+    worker end when this process does, however it ends (``lifeline``)."""
     import multiprocessing
-    from multiprocessing import forkserver
+    import os
+    from multiprocessing import forkserver, util
+
+    from . import lifeline
 
     multiprocessing.get_context("forkserver").set_forkserver_preload(["__main__", *WORKER_MODULES])
-    if threading.current_thread() is not threading.main_thread():  # signals are the main thread's
-        forkserver.ensure_running()
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the server
+    before = os.environ.get(lifeline.ENV)
+    os.environ[lifeline.ENV] = lifeline.environment(os.getpid(), util.get_temp_dir())  # for the server
     try:
-        forkserver.ensure_running()
+        if threading.current_thread() is not threading.main_thread():  # signals are the main thread's
+            forkserver.ensure_running()
+            return
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the server
+        try:
+            forkserver.ensure_running()
+        finally:
+            signal.signal(signal.SIGINT, previous)
     finally:
-        signal.signal(signal.SIGINT, previous)
+        if before is None:
+            os.environ.pop(lifeline.ENV, None)
+        else:
+            os.environ[lifeline.ENV] = before
 
 
 def worker_pool(workers: int) -> cf.ProcessPoolExecutor:
     """A pool of ``workers`` processes started by a fork server: each is a fresh
     process, not a fork of this one (a forked copy of a process that has already
-    rendered with OpenGL, e.g. the microscope, can hang), and ignores Ctrl-C
-    (``ignore_sigint``)."""
+    rendered with OpenGL, e.g. the microscope, can hang), ignores Ctrl-C and
+    ends with this process (``lifeline.worker_init``)."""
     import multiprocessing
+    import os
+
+    from .lifeline import worker_init
 
     context = multiprocessing.get_context("forkserver")
     start_worker_server()
-    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=ignore_sigint)
+    return cf.ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=worker_init, initargs=(os.getpid(),)
+    )
 
 
 def run_batches(batches: Sequence[Batch], workers: int = 1) -> list[list[MoveResult]]:

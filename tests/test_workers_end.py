@@ -1,0 +1,75 @@
+"""Worker processes end with the command that started them, however it ends:
+after SIGKILL of a command run with ``--workers 2`` no process it started is
+alive 5 s later (checked by pid), and no ``pymp-*`` folder is left in the
+temporary folder."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+psutil = pytest.importorskip("psutil")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+COMMANDS = {
+    "experiment": ["experiment", "exp1", "--trials", "3", "--workers", "2", "--out", "OUT"],
+    "sweep": ["sweep", "exp1", "--param", "friction.stage_base_mu=0.1,0.2", "--workers", "2", "--out", "OUT"],
+}
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    argv = [str(tmp_path / "out") if a == "OUT" else a for a in COMMANDS[command]]
+    p = subprocess.Popen(
+        [sys.executable, "-m", "stage_twin", *argv],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "TMPDIR": str(tmp)},
+    )
+    pids: list[int] = []
+    try:
+        main = psutil.Process(p.pid)
+        deadline = time.monotonic() + 120
+        workers: list = []
+        while time.monotonic() < deadline:  # the fork server, the resource tracker, two busy workers
+            family = main.children(recursive=True)
+            workers = [c for c in family if c.ppid() != p.pid]  # the fork server's children
+            if len(workers) >= 2 and all(w.cpu_percent(0.2) > 20 for w in workers):
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the workers did not start")
+        pids = [c.pid for c in main.children(recursive=True)]
+        assert len(pids) >= 3, pids
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+        time.sleep(5)
+        left = [pid for pid in pids if _alive(pid)]
+        assert left == [], [psutil.Process(pid).cmdline() for pid in left if _alive(pid)]
+        assert [x.name for x in tmp.iterdir() if x.name.startswith("pymp-")] == []
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        for pid in pids:  # none, unless the test failed: end them by pid
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        for x in tmp.glob("pymp-*"):
+            shutil.rmtree(x, ignore_errors=True)
