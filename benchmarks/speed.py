@@ -23,6 +23,12 @@ control tick):
   trajectory each case ran: what "the loop at 0.9x of bare MuJoCo" means);
 * planner: wall time of one planning round of the shooting controller
   (``plan_moves``, ``benchmarks/planner.py``'s cases);
+* tour: wall time and peak memory of planning the order of a tour of an
+  n x n tissue microarray (``study.tour.tour_order``: exact Held-Karp up to
+  10 cores, PyVRP beyond), each in a fresh process (``TOUR_PLANNER``): the
+  growth of its peak resident memory over the process with everything imported
+  (0 when planning needs less than the imports did), and the peak of Python's
+  own allocations while it plans again (``tracemalloc``);
 * memory: peak resident memory of a fresh ``stage-twin move`` per case
   (without and with a recording, default microscope rate and
   ``--microscope-hz 0``), all its processes together (a recording's microscope
@@ -82,7 +88,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import planner  # benchmarks/planner.py, beside this file
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("physics", "loop", "planner", "memory", "parallel")
+SECTIONS = ("physics", "loop", "planner", "tour", "memory", "parallel")
 U = (1e-4, 5e-5)
 """The constant tip velocities of the bare cases [m/s] (0.1 and 0.05 mm/s)."""
 TARGET = Pose.from_user(100, 100, 10)
@@ -529,6 +535,54 @@ def section_planner(s: Settings, rep: Report) -> None:
             )
 
 
+# -- tour -------------------------------------------------------------------
+TOUR_SIDES = (3, 10, 20)
+"""Slides of n x n cores whose order is planned (3: the exact order; 10, 20: PyVRP)."""
+
+TOUR_PLANNER = """
+import json, math, resource, sys, time, tracemalloc
+from stage_twin.study import tour
+import pyvrp
+n = int(sys.argv[1])
+angles = [[math.radians(((r * n + c) * 37 % 160) / 10 - 8) for c in range(n)] for r in range(n)]
+spec = tour.TourSpec(name="t", title="t", rows=n, cols=n, pitch=1.5e-3, angles=tuple(map(tuple, angles)))
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t = time.perf_counter()
+order, total = tour.tour_order(spec)
+wall = time.perf_counter() - t
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+tracemalloc.start()
+tour.tour_order(spec)
+python_peak = tracemalloc.get_traced_memory()[1]
+print(json.dumps({"wall": wall, "peak_kb": after, "growth_kb": after - before, "cores": len(order),
+                  "python_peak": python_peak}))
+"""
+
+
+def section_tour(s: Settings, rep: Report) -> None:
+    print("\n== tour: planning the order of an n x n tissue microarray (fresh process each)")
+    for n in TOUR_SIDES:
+        run = subprocess.run(
+            [sys.executable, "-c", TOUR_PLANNER, str(n)], capture_output=True, text=True, timeout=600
+        )
+        if run.returncode != 0:
+            rep.skipped.append(f"tour {n} x {n}: {run.stderr.strip().splitlines()[-1:]}")
+            continue
+        got = json.loads(run.stdout.strip().splitlines()[-1])
+        how = "exact" if got["cores"] <= 10 else "PyVRP"
+        rep.add(Figure("tour", f"plan {n} x {n} cores ({how}): wall time", got["wall"], "s"))
+        rep.add(
+            Figure(
+                "tour",
+                f"plan {n} x {n} cores ({how}): peak memory growth",
+                got["growth_kb"] / 1024,
+                "MB",
+                note=f"process peak {got['peak_kb'] / 1024:.0f} MB; Python allocations peak "
+                f"{got['python_peak'] / 2**20:.1f} MB (tracemalloc, a second planning)",
+            )
+        )
+
+
 # -- child processes --------------------------------------------------------
 LAUNCHER = """
 import ctypes, json, os, resource, sys, threading, time
@@ -887,6 +941,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 section_loop(s, rep, tmp)
             elif sec == "planner":
                 section_planner(s, rep)
+            elif sec == "tour":
+                section_tour(s, rep)
             elif sec == "memory":
                 section_memory(s, rep, tmp)
             elif sec == "parallel":

@@ -32,7 +32,8 @@ from .kinematics import MODEL_NAMES, SLIDING_LINES
 from .loop import MoveConfig
 from .params import ParameterError
 from .plant.twin import ModelError
-from .study.experiments import TABLE2, ResultsWriter, experiment_names, profile_names
+from .study.experiments import MAX_TRIALS, TABLE2, ResultsWriter, experiment_names, profile_names
+from .study.sweep import MAX_CASES
 
 __all__ = ["main"]
 
@@ -90,6 +91,17 @@ def seed_int(text: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"{v} must be >= 0 (a SeedSequence entropy)")
     return v
+
+
+def _add_cap(p: argparse.ArgumentParser, flag: str, default: int, what: str) -> None:
+    """--max-trials / --max-cases: the cap on the work a command is asked for, checked before it starts."""
+    p.add_argument(
+        flag,
+        type=positive_int,
+        default=default,
+        metavar="N",
+        help=f"refuse more than N {what} (default {default}), checked before anything starts",
+    )
 
 
 def _add_controller(p: argparse.ArgumentParser, model: bool = True, several: bool = False) -> None:
@@ -176,6 +188,7 @@ def _add_workers(p: argparse.ArgumentParser) -> None:
 def _add_trial_args(p: argparse.ArgumentParser, controllers: bool = False) -> None:
     """Flags shared by the commands that run the paper's experiments."""
     p.add_argument("--trials", type=positive_int, default=None, help="default: the experiment's (paper: 5)")
+    _add_cap(p, "--max-trials", MAX_TRIALS, "trials per experiment")
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--out", type=_path, default=Path("runs"))
     _add_controller(p, several=controllers)
@@ -259,6 +272,7 @@ def _build_parser() -> argparse.ArgumentParser:
     al.add_argument(
         "--trials", type=positive_int, default=None, help="Table II trials (default: the paper's 5)"
     )
+    _add_cap(al, "--max-trials", MAX_TRIALS, "trials per experiment")
     al.add_argument("--seed", type=seed_int, default=0)
     _add_workers(al)
     add_strict(al)
@@ -293,6 +307,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help=f"with an EXPERIMENT (default {MoveConfig.controller})",
     )
     sw.add_argument("--out", type=_path, default=None, help="results folder (default runs/sweep/<name>)")
+    _add_cap(sw, "--max-cases", MAX_CASES, "cases")
     sw.add_argument(
         "--workers",
         type=positive_int,
@@ -430,6 +445,12 @@ def _prepare(
     specs = [load_experiment(name) for name in names]
     _controller_options(args)  # refuses a flag the controller would ignore, before any folder is made
     planned = [args.trials or spec.trials for spec in specs]
+    cap = getattr(args, "max_trials", MAX_TRIALS)
+    if max(planned) > cap:
+        raise UsageError(
+            f"--trials {max(planned)} is more than the cap of {cap} trials per experiment "
+            "(--max-trials N raises it)"
+        )
     check_recording_args(args, [(prefix + spec.name, n) for spec, n in zip(specs, planned)], several_runs)
     check_output_dir(out_root, "--out")
     return [ResultsWriter(out_root / spec.name, spec, n) for spec, n in zip(specs, planned)]
@@ -761,7 +782,7 @@ def _sweep_spec(args: argparse.Namespace) -> Any:
         if given:
             flag = "--" + given[0].replace("_", "-")
             raise UsageError(f"{flag} goes with an EXPERIMENT; a sweep TOML sets it itself")
-        return load_sweep_spec(Path(args.what))
+        return load_sweep_spec(Path(args.what), args.max_cases)
     if args.what not in experiment_names():
         raise UsageError(f"sweep {args.what!r}: give a .toml file or one of {', '.join(experiment_names())}")
     params = [parse_param(p) for p in args.param or []]
@@ -775,6 +796,7 @@ def _sweep_spec(args: argparse.Namespace) -> Any:
         seed=args.seed or 0,
         max_time=args.max_time if args.max_time is not None else MoveConfig.max_time,
         controller=args.controller or MoveConfig.controller,
+        max_cases=args.max_cases,
     )
 
 
@@ -830,13 +852,13 @@ def _import_matplotlib_meanwhile() -> None:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .study.sweep import build_cases, check_sweep_folder, format_rows, load_sweep, run_sweep
+    from .study.sweep import check_sweep_folder, count_cases, format_rows, load_sweep, run_sweep
 
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler goes with --executor dask")
     spec = _sweep_spec(args)
     out = args.out or Path("runs") / "sweep" / spec.name
-    n = len(build_cases(spec))
+    n = count_cases(spec)  # within --max-cases (checked with the spec)
     check_sweep_folder(out, spec, args.resume)  # before anything is printed or started
     if args.executor == "process":
         from .study.experiments import start_worker_server

@@ -46,6 +46,7 @@ __all__ = [
     "dumps_json",
     "jsonable",
     "path_argument",
+    "read_input_file",
     "read_toml",
     "write_json",
 ]
@@ -216,24 +217,97 @@ def deferred_interrupt() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
-def read_toml(path: Path, what: str) -> dict[str, Any]:
-    """The table of the TOML file ``path``; a missing, unreadable or non-UTF-8 file
-    or bad TOML is a one-line ``ParameterError`` naming ``what`` and the path."""
-    import tomllib
+MAX_INPUT_BYTES = 64 * 2**20
+"""The largest input file (TOML) a command reads: 64 MiB (a sweep or tour file is
+a few kB; the cap only stops a runaway read)."""
+
+
+def read_input_file(path: Path, what: str, limit: int | None = None) -> bytes:
+    """The bytes of the user's input file ``path``: a regular file (through
+    symbolic links) of at most ``limit`` bytes (default ``MAX_INPUT_BYTES``).
+    A FIFO, a device (``/dev/zero``), a socket, a folder, a missing or unreadable file, or a longer one is a
+    one-line ``ParameterError`` naming ``what`` and the path; a FIFO is refused
+    without waiting for a writer (opened non-blocking, checked by ``fstat``)."""
+    import stat
 
     path = Path(path)
+    limit = MAX_INPUT_BYTES if limit is None else limit
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
-        raise ParameterError(f"{what} {path} does not exist") from None
+        raise ParameterError(f"{what} {_show(path)} does not exist") from None
     except IsADirectoryError:
-        raise ParameterError(f"{what} {path} is a folder, not a TOML file") from None
+        raise ParameterError(f"{what} {_show(path)} is a folder, not a file") from None
     except OSError as exc:
-        raise ParameterError(f"{what} {path}: cannot read it ({_why(exc)})") from None
+        raise ParameterError(f"{what} {_show(path)}: cannot read it ({_why(exc)})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise ParameterError(f"{what} {_show(path)} is a folder, not a file")
+        if not stat.S_ISREG(mode):
+            kind = "a FIFO" if stat.S_ISFIFO(mode) else "a device or socket"
+            raise ParameterError(f"{what} {_show(path)} is {kind}, not a regular file")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise ParameterError(f"{what} {_show(path)}: cannot read it ({_why(exc)})") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:
+        raise ParameterError(
+            f"{what} {_show(path)} is larger than {limit} bytes (the limit for an input file)"
+        )
+    return data
+
+
+def _show(path: Path | str) -> str:
+    """``path`` for a one-line message: control characters (a newline, an escape)
+    and bytes that are not UTF-8 shown escaped, as Python writes them."""
+    text = str(path)
+    if text.isprintable():
+        return text
+    return repr(text)[1:-1]
+
+
+MAX_NESTING = 32
+"""The deepest nesting of arrays and tables an input file may have (ours need 3)."""
+
+
+def _depth(obj: Any) -> int:
+    """How deep lists and dicts nest in ``obj`` (without recursion)."""
+    deepest, stack = 0, [(obj, 0)]
+    while stack:
+        item, level = stack.pop()
+        if isinstance(item, (list, dict)):
+            deepest = max(deepest, level + 1)
+            if deepest > MAX_NESTING:
+                return deepest
+            stack.extend((v, level + 1) for v in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """The table of the TOML file ``path`` (``read_input_file``: a regular file
+    of at most ``MAX_INPUT_BYTES``; a UTF-8 byte-order mark is skipped); a
+    missing, unreadable or non-UTF-8 file, bad TOML or TOML nested too deep
+    for the parser is a one-line ``ParameterError`` naming ``what`` and the path."""
+    import tomllib
+
+    data = read_input_file(path, what)
+    try:
+        table = tomllib.loads(data.decode("utf-8-sig"))
+        if _depth(table) > MAX_NESTING:
+            raise RecursionError
+        return table
     except UnicodeDecodeError as exc:
-        raise ParameterError(f"{what} {path} is not UTF-8 text (byte {exc.start})") from None
+        raise ParameterError(f"{what} {_show(path)} is not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{what} {path} is not valid TOML: {exc}") from None
+        raise ParameterError(f"{what} {_show(path)} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ParameterError(
+            f"{what} {_show(path)} nests arrays or tables more than {MAX_NESTING} deep"
+        ) from None
 
 
 def path_argument(text: str) -> Path:

@@ -36,6 +36,7 @@ from ..params import ParameterError, TwinParams, with_overrides
 
 __all__ = [
     "EXPERIMENTS_DIR",
+    "MAX_TRIALS",
     "RESULT_FILES",
     "TABLE2",
     "ExperimentSpec",
@@ -101,6 +102,10 @@ def twin_params(profile: str = "nominal", overrides: dict[str, Any] | None = Non
     """TwinParams of ``profile`` with ``overrides`` (dotted ``group.field``) on top, validated."""
     return with_overrides(TwinParams(), {**profile_overrides(profile), **(overrides or {})})
 
+
+MAX_TRIALS = 1000
+"""The most trials of one experiment a command runs unless raised (``--max-trials``):
+hours of trials (the paper runs 5), and every one of them kept in memory and rewritten."""
 
 TABLE2 = ("exp1", "exp2", "exp3")
 """The experiments of the paper's Table II, in its order."""

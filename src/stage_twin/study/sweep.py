@@ -52,11 +52,14 @@ from .experiments import (
 )
 
 __all__ = [
+    "MAX_CASES",
     "SweepCase",
     "SweepReport",
     "SweepSpec",
     "build_cases",
+    "check_case_count",
     "check_sweep_folder",
+    "count_cases",
     "format_rows",
     "load_sweep",
     "load_sweep_spec",
@@ -81,6 +84,43 @@ SPEC_KEYS = {
     "params",
 }
 """The keys a sweep TOML may have (anything else is refused)."""
+
+
+MAX_CASES = 10_000
+"""The most cases a sweep may have unless raised (``--max-cases``): about a day
+of cases on two cores, and a folder of as many part files."""
+
+
+def _whole_field(name: str) -> bool:
+    """The dotted twin parameter ``name`` holds a whole number (``sensors.adc_bits``)."""
+    group, _, field = name.partition(".")
+    value = getattr(getattr(TwinParams(), group), field)
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def count_cases(spec: SweepSpec) -> int:
+    """The number of cases of ``spec`` (``build_cases``), from its sizes alone:
+    (experiments + targets) x controllers x grid points x samples x trials."""
+    points = math.prod(len(v) for _, v in spec.grid) * (spec.samples if spec.random else 1)
+    return (len(spec.experiments) + len(spec.targets)) * len(spec.controllers) * points * spec.trials
+
+
+def check_case_count(spec: SweepSpec, max_cases: int = MAX_CASES) -> int:
+    """``count_cases(spec)``, refused (one line) above ``max_cases``; before anything is built."""
+    n = count_cases(spec)
+    if n > max_cases:
+        sizes = [
+            f"{len(spec.experiments) + len(spec.targets)} run(s)",
+            f"{len(spec.controllers)} controller(s)",
+        ]
+        sizes += [f"{len(v)} {name}" for name, v in spec.grid]
+        sizes += [f"{spec.samples} samples"] if spec.random else []
+        sizes += [f"{spec.trials} trial(s)"]
+        raise ParameterError(
+            f"sweep {spec.name!r}: {n} cases ({' x '.join(sizes)}) is more than the cap of "
+            f"{max_cases} (--max-cases N raises it)"
+        )
+    return n
 
 
 class SweepFolderError(ParameterError):
@@ -109,8 +149,20 @@ class SweepSpec:
     params: tuple[tuple[str, Any], ...] = ()
     """Fixed overrides on top of the profile, under the swept ones."""
 
-    def validate(self) -> SweepSpec:
+    def validate(self, max_cases: int | None = None) -> SweepSpec:
+        """Check everything before a case is built: first the case count against
+        ``max_cases`` (default ``MAX_CASES``; ``count_cases``), then each value."""
         check_run_name(self.name, "sweep name")
+        for key, count, least in (
+            ("trials", self.trials, 1),
+            ("seed", self.seed, 0),
+            ("samples", self.samples, 0),
+        ):
+            if isinstance(count, bool) or not isinstance(count, int) or count < least:
+                raise ParameterError(
+                    f"sweep {self.name!r}: {key} = {count!r} must be a whole number >= {least}"
+                )
+        check_case_count(self, MAX_CASES if max_cases is None else max_cases)
         twin_params(self.profile, dict(self.params))  # names a bad profile or fixed parameter
         for key, items in (("experiments", self.experiments), ("controllers", self.controllers)):
             twice = [v for v in items if items.count(v) > 1]
@@ -131,17 +183,23 @@ class SweepSpec:
         for name, values in self.grid:
             if not values:
                 raise ParameterError(f"sweep {self.name!r}: grid {name!r} is empty")
-            twice = [v for v in values if values.count(v) > 1]
-            if twice:
-                raise ParameterError(f"sweep {self.name!r}: grid {name!r} gives {twice[0]!r} twice")
+            seen: set[Any] = set()
             for v in values:
                 with_overrides(TwinParams(), {name: v})  # names the bad parameter and value
+                if v in seen:
+                    raise ParameterError(f"sweep {self.name!r}: grid {name!r} gives {v!r} twice")
+                seen.add(v)
         for name, lo, hi in self.random:
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ParameterError(
                     f"sweep {self.name!r}: random {name!r} = [{lo}, {hi}] must be low < high"
                 )
-            with_overrides(TwinParams(), {name: lo})
+            with_overrides(TwinParams(), {name: lo})  # names a parameter the twin does not have, or lo
+            if _whole_field(name):
+                raise ParameterError(
+                    f"sweep {self.name!r}: random {name!r}: a whole-number parameter cannot be drawn "
+                    "from a range (give its values in [grid])"
+                )
             with_overrides(TwinParams(), {name: hi})
         if self.random and self.samples < 1:
             raise ParameterError(f"sweep {self.name!r}: random ranges need samples >= 1")
@@ -155,9 +213,6 @@ class SweepSpec:
             self.random
         ):
             raise ParameterError(f"sweep {self.name!r}: a parameter is given twice")
-        for key, v, lo in (("trials", self.trials, 1), ("seed", self.seed, 0), ("samples", self.samples, 0)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ParameterError(f"sweep {self.name!r}: {key} = {v!r} must be a whole number >= {lo}")
         hold = MoveConfig.hold_time
         if not hold < self.max_time <= 3600:
             raise ParameterError(
@@ -235,8 +290,9 @@ def spec_from_grid(
     max_time: float = MoveConfig.max_time,
     controller: str = MoveConfig.controller,
     profile: str = "nominal",
+    max_cases: int | None = None,
 ) -> SweepSpec:
-    """The sweep of ``stage-twin sweep EXPERIMENT --param ...``."""
+    """The sweep of ``stage-twin sweep EXPERIMENT --param ...`` (``validate(max_cases)``)."""
     return SweepSpec(
         name=experiment,
         experiments=(experiment,),
@@ -246,11 +302,17 @@ def spec_from_grid(
         seed=seed,
         max_time=max_time,
         profile=profile,
-    ).validate()
+    ).validate(max_cases)
 
 
-def load_sweep_spec(path: Path) -> SweepSpec:
-    """A sweep from TOML; refuses unknown keys, wrong types and bad values before any case runs."""
+def _number(x: Any) -> bool:
+    """A TOML number (TOML's true and false are not numbers, though Python's bool is an int)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def load_sweep_spec(path: Path, max_cases: int | None = None) -> SweepSpec:
+    """A sweep from TOML; refuses unknown keys, wrong types, bad values and more
+    than ``max_cases`` cases (``SweepSpec.validate``) before any case is built."""
     path = Path(path)
     raw = read_toml(path, "sweep file")
     unknown = sorted(set(raw) - SPEC_KEYS)
@@ -276,8 +338,8 @@ def load_sweep_spec(path: Path) -> SweepSpec:
         if not isinstance(v, list):
             raise ParameterError(f"sweep file {path}: grid {k!r} must be a list of values")
     for k, v in rand.items():
-        if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)):
-            raise ParameterError(f"sweep file {path}: random {k!r} must be [low, high]")
+        if not (isinstance(v, list) and len(v) == 2 and all(_number(x) for x in v)):
+            raise ParameterError(f"sweep file {path}: random {k!r} must be [low, high] (two numbers)")
     max_time = raw.get("max_time", MoveConfig.max_time)
     if isinstance(max_time, bool) or not isinstance(max_time, (int, float)):
         raise ParameterError(f"sweep file {path}: max_time = {max_time!r} must be a number [s]")
@@ -285,7 +347,7 @@ def load_sweep_spec(path: Path) -> SweepSpec:
         raise ParameterError(f"sweep file {path}: name = {raw['name']!r} must be text")
     targets = seq("targets", list)
     for t in targets:
-        if len(t) != 3 or not all(isinstance(x, (int, float)) for x in t):
+        if len(t) != 3 or not all(_number(x) for x in t):
             raise ParameterError(f"sweep file {path}: each target must be [x_um, y_um, theta_deg]")
     try:
         spec = SweepSpec(
@@ -306,7 +368,7 @@ def load_sweep_spec(path: Path) -> SweepSpec:
         raise  # names the file already
     except (TypeError, ValueError) as exc:
         raise ParameterError(f"sweep file {path}: {exc}") from None
-    return spec.validate()
+    return spec.validate(max_cases)
 
 
 def _points(spec: SweepSpec) -> list[tuple[tuple[str, Any], ...]]:

@@ -16,13 +16,24 @@ that puts its centre on the optical axis (the world origin) is
 O = -R(theta_k) w_k, theta = theta_k (``Core.target``).
 
 The order. ``order = "given"``: as listed (row by row); ``"optimised"``:
-the order of least predicted time from the start pose through every core,
-found exactly over all orders (Held-Karp dynamic programming: the same
-answer as trying all 9! = 362880 orders, ``best_order``). The predicted time
-of a leg is the tip time of the shooting planner's first plan for it
-(``shooting.plan_moves``: sum over its moves of the larger tip displacement
-over the tip speed); rotation between cores costs far more than the 1.5 mm
-between them, so the best order sorts the cores roughly by angle.
+the order of least predicted time from the start pose through every core.
+Up to ``EXACT_CORES`` cores it is found exactly over all orders (Held-Karp
+dynamic programming: the same answer as trying all 9! = 362880 orders,
+``best_order``), with the predicted time of a leg the tip time of the
+shooting planner's first plan for it (``shooting.plan_moves``: sum over its
+moves of the larger tip displacement over the tip speed). Held-Karp's time
+and memory grow as 2^n n^2 (a 6 x 6 slide would need 18 TiB), and a real
+microarray holds tens to hundreds of cores, so beyond that the legs are
+priced by the planner's start (the first-order move and loop it begins its
+Gauss-Newton from, ``first_plan_times``: all legs from one pose at once,
+~100x cheaper, correlation 0.98 with the full plan's) and the order is
+PyVRP's (``heuristic_order``: a well-kept open-source hybrid genetic search
+for routing problems, which takes the asymmetric leg times as they are and a
+route that starts at the start pose and ends anywhere; seeded, a fixed
+number of iterations, so the same file gives the same order). A 10 x 10 slide
+plans in about a second (``benchmarks/speed.py``, section tour).
+Rotation between cores costs far more than the 1.5 mm between them, so the
+best order sorts the cores roughly by angle.
 
 The run. One twin for the whole tour (``loop.run_sequence``): each move
 starts from the state the last one left, with a new controller that knows
@@ -44,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers import registry
+from ..controllers import registry, shooting
 from ..controllers.shooting import plan_moves
 from ..files import atomic_path, atomic_write, check_run_name, jsonable, read_toml
 from ..geometry import Pose, check_reachable
@@ -55,6 +66,8 @@ from ..plant.base import Plant
 from ..units import M_PER_UM, PER_M_UM
 
 __all__ = [
+    "EXACT_CORES",
+    "MAX_SIDE",
     "ROI",
     "Core",
     "CoreResult",
@@ -62,6 +75,8 @@ __all__ = [
     "TourSpec",
     "add_cores",
     "best_order",
+    "first_plan_times",
+    "heuristic_order",
     "leg_times",
     "load_tour",
     "run_tour",
@@ -72,6 +87,17 @@ ROI = 0.8e-3
 """Radius [m] of the microscope's region of interest: the marks of the core in
 view lie within 0.61 mm of its centre (plus their 40 um radius), the nearest
 mark of a neighbour 1.5 mm away is 0.96 mm off the axis."""
+
+EXACT_CORES = 10
+"""Tours of up to this many cores get the exact order (``best_order``: 2^10 x 10
+states, ~0.1 s); longer ones PyVRP's (``heuristic_order``)."""
+
+MAX_SIDE = 26
+"""The most rows (one letter each, A..Z) and columns of a slide."""
+
+HEURISTIC_ITERATIONS = 300
+"""PyVRP iterations for a long tour: within 1 % of the tour 3000 iterations find
+on a 10 x 10 slide (0.4 s against 2.7 s)."""
 
 CORE_GEOMS = ("tissue_core", "fiducial_a", "fiducial_b", "fiducial_c")
 """The geoms of the core at O in ``models/stage.xml`` that each core copies."""
@@ -177,8 +203,8 @@ def load_tour(path: Path | str) -> TourSpec:
         return v
 
     rows, cols = number("rows", whole=True), number("cols", whole=True)
-    if not (1 <= rows <= 6 and 1 <= cols <= 6):
-        raise ParameterError(f"{where}: rows = {rows}, cols = {cols} must each be in 1..6")
+    if not (1 <= rows <= MAX_SIDE and 1 <= cols <= MAX_SIDE):
+        raise ParameterError(f"{where}: rows = {rows}, cols = {cols} must each be in 1..{MAX_SIDE}")
     pitch = number("pitch_um")
     if not 700 <= pitch <= 5000:
         raise ParameterError(f"{where}: pitch_um = {pitch} must be in [700, 5000] (cores are 600 um)")
@@ -289,13 +315,76 @@ def leg_times(poses: Sequence[Pose], model: PassiveModel, speed: float) -> np.nd
     return out
 
 
-def best_order(times: np.ndarray) -> tuple[list[int], float]:
-    """The order of nodes 1..n-1 that, starting at node 0, visits each once in
-    least total time (open path), and that time: Held-Karp dynamic
-    programming over subsets, exact (the answer of trying every order)."""
+def first_plan_times(poses: Sequence[Pose], model: PassiveModel, speed: float) -> np.ndarray:
+    """times[i, j] [s]: the tip time of the plan ``plan_moves`` starts from for the
+    leg from pose i to pose j (its result with ``iterations=0``: the first-order
+    straight move plus the loop sized for the bracket part of the error), for
+    every j at once from each i: one Jacobian per start pose."""
+    g, segments, keep_clear = shooting.GEOMETRY, 6, 2e-3  # plan_moves' defaults
+    ends = np.array([p.as_array() for p in poses])
+    n = len(ends)
+    ring = 2 * math.pi * np.arange(segments) / segments
+    loop = np.column_stack([np.cos(ring), np.sin(ring)]).ravel()
+    out = np.zeros((n, n))
+    for i in range(n):
+        still = np.zeros((segments, 2))
+        paths = shooting._paths(model, ends[i], still, g)
+        jac = shooting._jacobian(model, paths, still, keep_clear, g)[:3]
+        r = (paths[-1][-1] - ends) * shooting._weights(g)  # n x 3: the residual of each leg
+        flat = -(np.linalg.pinv(jac) @ r.T).T
+        w = np.cross(jac[:, 0], jac[:, 1])
+        beta = np.abs(r @ w) / float(np.linalg.norm(w))
+        size = np.sqrt(beta * g.d_y) + 1e-3 * np.sqrt(np.linalg.norm(r, axis=1) * g.d_y)
+        flat += 0.3 * size[:, None] * loop
+        out[i] = np.abs(flat.reshape(n, segments, 2)).max(axis=2).sum(axis=1) / speed
+        out[i, i] = 0.0
+    return out
+
+
+def heuristic_order(times: np.ndarray, seed: int = 0) -> tuple[list[int], float]:
+    """An order of nodes 1..n-1 from node 0 (open path) of short total time, and
+    that time: PyVRP's hybrid genetic search (one vehicle from a depot at node 0
+    to a free end depot reached at no cost; legs in 0.1 ms integers),
+    ``HEURISTIC_ITERATIONS`` iterations, seeded."""
+    from pyvrp import Model
+    from pyvrp.stop import MaxIterations
+
     n = len(times)
     if n <= 1:
         return [], 0.0
+    model = Model()
+    locations = [model.add_location(x=0, y=0) for _ in range(n + 1)]  # n: the free end
+    start, end = model.add_depot(locations[0]), model.add_depot(locations[n])
+    for loc in locations[1:n]:
+        model.add_client(loc)
+    model.add_vehicle_type(1, start_depot=start, end_depot=end)
+    ticks = np.rint(np.asarray(times) * 1e4).astype(np.int64)
+    never = int(ticks.sum()) + 1  # back to the start, or on from the end
+    for i in range(n + 1):
+        for j in range(n + 1):
+            if i != j:
+                far = i == n or j == 0
+                d = 0 if j == n else never if far else int(ticks[i, j])
+                model.add_edge(locations[i], locations[j], distance=d)
+    result = model.solve(
+        stop=MaxIterations(HEURISTIC_ITERATIONS), seed=seed, display=False, collect_stats=False
+    )
+    (route,) = result.best.routes()
+    order = [a.idx + 1 for a in route if a.is_client()]
+    total = float(sum(times[a, b] for a, b in zip([0, *order[:-1]], order)))
+    return order, total
+
+
+def best_order(times: np.ndarray) -> tuple[list[int], float]:
+    """The order of nodes 1..n-1 that, starting at node 0, visits each once in
+    least total time (open path), and that time: Held-Karp dynamic
+    programming over subsets, exact (the answer of trying every order).
+    At most ``EXACT_CORES`` + 1 nodes: its work grows as 2^n n^2."""
+    n = len(times)
+    if n <= 1:
+        return [], 0.0
+    if n - 1 > EXACT_CORES:
+        raise ValueError(f"best_order of {n - 1} nodes: at most {EXACT_CORES} (use heuristic_order)")
     m = n - 1
     full = (1 << m) - 1
     cost = np.full((1 << m, m), math.inf)
@@ -323,18 +412,22 @@ def best_order(times: np.ndarray) -> tuple[list[int], float]:
 
 def tour_order(spec: TourSpec) -> tuple[list[Core], float]:
     """The cores to visit in the spec's order, and the predicted tip time of
-    that order [s] (``leg_times``)."""
+    that order [s] (``leg_times``; beyond ``EXACT_CORES`` cores ``first_plan_times``)."""
     cores = spec.visited()
     config = spec.move_config(cores[0])
     model = make_model(config.model, config.twin.geometry)
     entry = registry.entry(spec.controller)
     speed = min(getattr(entry.config_type(), "speed", 2e-3), config.twin.servo.max_speed)
-    times = leg_times([spec.start, *(c.target() for c in cores)], model, speed)
+    poses = [spec.start, *(c.target() for c in cores)]
+    exact = len(cores) <= EXACT_CORES
+    times = (leg_times if exact else first_plan_times)(poses, model, speed)
     if spec.order == "given":
         idx = list(range(1, len(cores) + 1))
         total = float(sum(times[a, b] for a, b in zip([0, *idx[:-1]], idx)))
-    else:
+    elif exact:
         idx, total = best_order(times)
+    else:
+        idx, total = heuristic_order(times, seed=spec.seed)
     return [cores[i - 1] for i in idx], total
 
 

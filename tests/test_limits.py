@@ -1,0 +1,260 @@
+"""Bounded work and crafted input: every command checks the size of what it is
+asked before it allocates (case and trial caps, a flag to raise them), refuses
+inputs that are not regular files, and turns crafted input (deep nesting,
+long or non-UTF-8 names, odd numbers) into the one-line exit 2. Long tours
+plan in about a second (PyVRP beyond the exact order's reach).
+
+Helpers as in ``test_reliability.py`` (``box``: its sandbox; ``idle``: its no_work)."""
+
+from __future__ import annotations
+
+import os
+import resource
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import test_reliability as rel
+from test_reliability import ROOT, assert_refused, run
+
+from stage_twin.params import ParameterError
+from stage_twin.study import sweep, tour
+
+EXP = ["experiment", "exp1", "--max-time", "1.5"]
+
+
+@pytest.fixture
+def box(tmp_path, monkeypatch):
+    """An empty working folder that must stay empty (``test_reliability.Sandbox``)."""
+    sandbox = rel.Sandbox(tmp_path)
+    monkeypatch.chdir(sandbox.cwd)
+    yield sandbox
+    sandbox.check_untouched()
+
+
+@pytest.fixture
+def idle(monkeypatch):
+    """Every entry point of real work fails the test (``test_reliability.no_work``)."""
+    for module, name in [
+        (rel.experiments, "run_move"),
+        (rel.experiments, "run_fig7"),
+        (rel.stage_twin.loop, "run_move"),
+        (rel.stage_twin.study.tour, "run_tour"),
+    ]:
+        monkeypatch.setattr(module, name, rel._no_work)
+
+
+def _limit_memory(megabytes: int) -> None:
+    """Address-space cap for this test process (a runaway allocation fails fast)."""
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    resource.setrlimit(resource.RLIMIT_AS, (megabytes * 2**20, hard))
+
+
+# -- caps on cases and trials ---------------------------------------------------------------
+
+
+def _grid_toml(path: Path, params: int, values: int, extra: str = "") -> Path:
+    names = [
+        "friction.stage_base_mu",
+        "friction.guide_force",
+        "friction.hinge_torque",
+        "cable.stiffness",
+        "sensors.fiber_noise",
+        "sensors.encoder_noise",
+        "cable.damping",
+    ][:params]
+    lines = ['name = "big"', 'experiments = ["exp1"]', extra, "[grid]"]
+    for k, name in enumerate(names):
+        lines.append(f'"{name}" = [{", ".join(repr(1e-3 * (k + 1) * (i + 1)) for i in range(values))}]')
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_sweep_of_ten_million_cases_is_refused_at_once(box, idle, capsys):
+    path = _grid_toml(box.root / "big.toml", 7, 10)
+    t = time.process_time()
+    rc, out, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, "10000000 cases", "cap of 10000", "--max-cases")
+    assert out == "" and time.process_time() - t < 30  # no 10^7 cases built first
+    assert not (box.root / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        ("trials = 10000000", "10000000 trial(s)"),
+        ("samples = 1000000000\n[random]\n'friction.guide_force' = [0.0, 0.01]", "1000000000 samples"),
+    ],
+)
+def test_huge_trials_or_samples_in_a_sweep_file_are_refused(extra, needle, box, idle, capsys):
+    body = f'name = "big"\nexperiments = ["exp1"]\n{extra}\n'
+    path = box.root / "big.toml"
+    path.write_text(body)
+    rc, out, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, needle, "cap of 10000")
+    assert out == ""
+
+
+def test_the_case_cap_is_raised_by_its_flag(box, idle, capsys, monkeypatch):
+    path = _grid_toml(box.root / "g.toml", 2, 101)  # 10201 cases
+    rc, _, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, "10201 cases")
+    monkeypatch.setattr(sweep, "run_sweep", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    argv = ["sweep", str(path), "--max-cases", "20000", "--executor", "serial", "--no-maps"]
+    rc, out, err = run([*argv, "--out", str(box.root / "o")], capsys)
+    assert rc == 130 and "10201 case(s)" in out  # accepted, and then (here) interrupted
+    assert sweep.count_cases(sweep.load_sweep_spec(path, max_cases=20000)) == 10201
+
+
+def test_an_experiment_of_a_hundred_million_trials_is_refused_before_its_header(box, idle, capsys):
+    rc, out, err = run([*EXP, "--trials", "100000000", "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, "--trials 100000000", "cap of 1000", "--max-trials")
+    assert out == "" and not (box.root / "o").exists()
+    rc, _, err = run(["reproduce", "table2", "--trials", "5000", "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, "--trials 5000", "cap of 1000")
+
+
+def test_the_trial_cap_is_raised_by_its_flag(box, capsys, monkeypatch):
+    import stage_twin.cli as cli
+    import stage_twin.study.experiments as experiments
+
+    seen = []
+
+    def ran(writer, args, **kwargs):
+        seen.append(writer.planned)
+        return {"converged": writer.planned, "trials": writer.planned}
+
+    monkeypatch.setattr(cli, "_run_named", ran)
+    monkeypatch.setattr(experiments, "format_table2", lambda summaries: "")
+    argv = [*EXP, "--trials", "1500", "--max-trials", "2000", "--out", str(box.root / "o")]
+    assert run(argv, capsys)[0] == 0
+    assert seen == [1500]
+
+
+# -- input files that are not regular files, or too large ------------------------------------
+
+
+@pytest.mark.parametrize("command", ["sweep", "tour"])
+def test_a_fifo_as_toml_is_refused_without_waiting(command, box, idle, capsys):
+    fifo = box.root / "f.toml"
+    os.mkfifo(fifo)
+    result: dict = {}
+    worker = threading.Thread(target=lambda: result.update(r=run([command, str(fifo)], capsys)), daemon=True)
+    worker.start()
+    worker.join(20)
+    if worker.is_alive():  # unblock the reader, then fail
+        with open(fifo, "w"):
+            pass
+        worker.join(5)
+        pytest.fail("reading the FIFO blocked")
+    rc, _, err = result["r"]
+    assert_refused(rc, err, str(fifo), "is a FIFO, not a regular file")
+
+
+@pytest.mark.parametrize("command", ["sweep", "tour"])
+def test_a_toml_linked_to_dev_zero_is_refused(command, box, idle, capsys):
+    link = box.root / "z.toml"
+    link.symlink_to("/dev/zero")
+    rc, _, err = run([command, str(link)], capsys)
+    assert_refused(rc, err, str(link), "is a device or socket, not a regular file")
+
+
+def test_an_oversized_toml_is_refused_without_reading_it_all(box, idle, capsys, monkeypatch):
+    import stage_twin.files as files
+
+    monkeypatch.setattr(files, "MAX_INPUT_BYTES", 1000)
+    path = box.root / "long.toml"
+    path.write_text('name = "x"\n' + "# padding\n" * 200)
+    rc, _, err = run(["sweep", str(path)], capsys)
+    assert_refused(rc, err, str(path), "larger than 1000 bytes")
+
+
+def test_a_toml_with_a_byte_order_mark_reads(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + (ROOT / "experiments" / "sweep_small.toml").read_bytes())
+    assert sweep.load_sweep_spec(path) == sweep.load_sweep_spec(ROOT / "experiments" / "sweep_small.toml")
+
+
+# -- tours of many cores ------------------------------------------------------------------
+
+
+def _tma(path: Path, rows: int, cols: int, plant: str = "twin", extra: str = "") -> Path:
+    angles = [[round(((r * cols + c) * 37 % 160) / 10 - 8, 1) for c in range(cols)] for r in range(rows)]
+    path.write_text(
+        f'name = "tma"\nrows = {rows}\ncols = {cols}\npitch_um = 1500.0\nangles_deg = {angles}\n'
+        f'plant = "{plant}"\nmax_time = 60.0\n{extra}\n'
+    )
+    return path
+
+
+def test_a_ten_by_ten_tma_plans_within_memory_and_beats_the_given_order(tmp_path):
+    """100 cores (Held-Karp would need 2^100 states): PyVRP's order visits each core
+    once, is the same on a second run, and predicts far less time than row by row."""
+    spec = tour.load_tour(_tma(tmp_path / "t.toml", 10, 10))
+    _limit_memory(4096)  # the 6 x 6 slide asked for 18 TiB
+    try:
+        order, total = tour.tour_order(spec)
+        again, total_again = tour.tour_order(spec)
+        _, given = tour.tour_order(spec.__class__(**{**spec.__dict__, "order": "given"}))
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+    names = [c.name for c in order]
+    assert sorted(names) == sorted(c.name for c in spec.cores()) and len(set(names)) == 100
+    assert names == [c.name for c in again] and total == total_again
+    assert total < 0.5 * given
+
+
+def test_the_first_plan_times_are_the_planners_start(tmp_path):
+    """first_plan_times (all legs from a pose at once) equals plan_moves with no
+    Gauss-Newton step, leg by leg."""
+    from stage_twin.controllers.shooting import plan_moves
+    from stage_twin.kinematics import make_model
+
+    spec = tour.load_tour(_tma(tmp_path / "t.toml", 3, 4))
+    config = spec.move_config(spec.cores()[0])
+    model = make_model(config.model, config.twin.geometry)
+    poses = [spec.start, *(c.target() for c in spec.cores())]
+    fast = tour.first_plan_times(poses, model, 2e-3)
+    for i, j in [(0, 3), (5, 1), (12, 7), (4, 4)]:
+        moves, _ = plan_moves(model, poses[i], poses[j], iterations=0)
+        slow = 0.0 if i == j else float(np.abs(moves).max(axis=1).sum()) / 2e-3
+        assert fast[i, j] == pytest.approx(slow, rel=1e-9, abs=1e-12)
+
+
+def test_heuristic_order_finds_the_optimum_of_a_small_problem():
+    rng = np.random.default_rng(7)
+    for n in (5, 9):
+        times = rng.uniform(1.0, 10.0, (n, n))
+        _, exact = tour.best_order(times)
+        order, total = tour.heuristic_order(times)
+        assert sorted(order) == list(range(1, n))
+        assert total == pytest.approx(exact, rel=1e-3)  # legs in 0.1 ms integers inside
+
+
+def test_best_order_refuses_more_nodes_than_it_can_hold():
+    with pytest.raises(ValueError, match="at most 10"):
+        tour.best_order(np.ones((37, 37)))
+
+
+def test_a_tour_of_more_cores_than_the_exact_order_runs(tmp_path, capsys):
+    """12 of the 100 cores on the kinematic plant: the heuristic order, and every move ends."""
+    visit = ", ".join(f'"{r}{c}"' for r in "ABC" for c in (1, 5, 9, 10))
+    path = _tma(tmp_path / "t.toml", 10, 10, plant="kinematic", extra=f"visit = [{visit}]")
+    rc, out, err = run(["tour", str(path), "--out", str(tmp_path / "out")], capsys)
+    assert rc == 0, err
+    assert "12/12 cores settled" in out and (tmp_path / "out" / "summary.json").is_file()
+
+
+@pytest.mark.slow
+def test_a_ten_by_ten_tour_runs(tmp_path, capsys):
+    """Every one of 100 cores on the kinematic plant (about a minute)."""
+    path = _tma(tmp_path / "t.toml", 10, 10, plant="kinematic")
+    rc, out, _ = run(["tour", str(path), "--out", str(tmp_path / "out")], capsys)
+    assert rc == 0 and "100/100 cores settled" in out
+
+
+def test_a_tour_beyond_the_letters_is_refused(tmp_path):
+    with pytest.raises(ParameterError, match=r"rows = 27, cols = 2 must each be in 1..26"):
+        tour.load_tour(_tma(tmp_path / "t.toml", 27, 2))
