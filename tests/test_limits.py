@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import resource
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -258,3 +260,153 @@ def test_a_ten_by_ten_tour_runs(tmp_path, capsys):
 def test_a_tour_beyond_the_letters_is_refused(tmp_path):
     with pytest.raises(ParameterError, match=r"rows = 27, cols = 2 must each be in 1..26"):
         tour.load_tour(_tma(tmp_path / "t.toml", 27, 2))
+
+
+# -- crafted input that raised a traceback --------------------------------------------------
+
+
+def _nested(depth: int) -> str:
+    return (
+        'name = "deep"\nexperiments = ["exp1"]\n[grid]\n"friction.stage_base_mu" = '
+        + "[" * depth
+        + "]" * depth
+    )
+
+
+@pytest.mark.parametrize("depth", [100, 20_000, 100_000])
+@pytest.mark.parametrize("command", ["sweep", "tour"])
+def test_a_deeply_nested_toml_is_one_line(command, depth, box, idle, capsys):
+    path = box.root / "deep.toml"
+    path.write_text(_nested(depth) + "\n")
+    rc, _, err = run([command, str(path), "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, str(path), "more than 32 deep")
+
+
+LONG = "a" * 300  # over NAME_MAX (255 bytes) of every common file system
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        [*EXP, "--out", "ROOT/LONG"],
+        ["mismatch", "--out", "ROOT/LONG/x"],
+        ["reproduce", "fig4", "--out", "ROOT/LONG"],
+        ["sweep", "exp1", "--param", "servo.kp=1e5", "--out", "ROOT/LONG"],
+        ["move", "--target", "10", "10", "0", "--save", "ROOT/LONG.rrd"],
+        ["sweep-plot", "ROOT/LONG"],
+        ["tour", "ROOT/LONG.toml"],
+    ],
+    ids=["experiment", "mismatch", "reproduce", "sweep", "save", "sweep-plot", "tour"],
+)
+def test_a_name_too_long_is_one_line_before_any_work(argv, box, idle, capsys):
+    argv = [a.replace("ROOT", str(box.root)).replace("LONG", LONG) for a in argv]
+    rc, out, err = run(argv, capsys)
+    assert_refused(rc, err, "File name too long")
+    assert out == ""
+
+
+@pytest.mark.parametrize("flag", ["--out", "--save"])
+def test_a_path_that_is_not_utf8_is_refused_before_the_first_trial(flag, box, idle, capsys):
+    """Bytes 0xff in a command-line path (Python reads them as the surrogate
+    U+DCFF): the Parquet and CSV writers would fail after the trial ran."""
+    bad = str(box.root) + "/caf\udcff"
+    argv = [*EXP, "--trials", "1", flag, bad] + ([] if flag == "--out" else ["--out", str(box.root / "o")])
+    rc, out, err = run(argv, capsys)
+    assert_refused(rc, err, flag, "caf\\udcff", "is not UTF-8")
+    assert out == "" and not any(box.root.glob("caf*"))
+
+
+def test_a_newline_in_a_path_is_shown_escaped(box, idle, capsys):
+    rc, _, err = run([*EXP, "--out", str(box.root / "two\nlines")], capsys)
+    assert_refused(rc, err, "two\\nlines", "control character")
+
+
+@pytest.mark.parametrize("name", ['"a\\u001b[31mred"', '"new\\nline"', '"tab\\there"'])
+def test_a_sweep_name_with_control_characters_is_refused(name, box, idle, capsys):
+    path = box.root / "s.toml"
+    path.write_text(f'name = {name}\nexperiments = ["exp1"]\n')
+    rc, _, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, "holds a control character")
+    assert "\x1b" not in err
+
+
+def _stdout_command(tmp_path: Path, stdout) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "stage_twin", "reproduce", "fig4", "--out", str(tmp_path / "o")],
+        cwd=tmp_path,
+        stdout=stdout,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_a_full_stdout_is_one_line_and_exit_2(tmp_path):
+    with open("/dev/full", "w") as full:
+        r = _stdout_command(tmp_path, full)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "stage-twin: error: cannot write to standard output (No space left on device); "
+        "results already written stay"
+    ]
+    assert (tmp_path / "o" / "fig4" / "fig4.png").is_file()  # the result came before the line
+
+
+def test_a_stdout_closed_early_is_one_line_and_exit_2(tmp_path):
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the command writes: `stage-twin ... | head -0`
+    with os.fdopen(write, "w") as closed:
+        r = _stdout_command(tmp_path, closed)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "stage-twin: error: cannot write to standard output (the reader closed it early); "
+        "results already written stay"
+    ]
+
+
+@pytest.mark.parametrize("bind, host", [("localhost", "127.0.0.1"), ("::1", "[::1]")])
+def test_serve_binds_a_host_name_and_ipv6(bind, host, capsys):
+    """--bind localhost and --bind ::1 serve (Rerun wants an IP literal, IPv6 in brackets)."""
+    import socket
+
+    from stage_twin.cli import _build_parser
+    from stage_twin.report.recorder import _served
+    from stage_twin.report.recording_args import check_recording_args, recorder_from_args
+
+    if bind == "::1":
+        try:
+            with socket.socket(socket.AF_INET6) as s:
+                s.bind(("::1", 0))
+        except OSError:
+            pytest.skip("no IPv6 loopback here")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert "url" not in _served
+    args = _build_parser().parse_args(
+        ["move", "--target", "10", "10", "0", "--serve", "--bind", bind, "--port", str(port)]
+    )
+    check_recording_args(args, [("move", None)])
+    rec = recorder_from_args(args, "move")
+    try:
+        assert rec is not None and rec.url == f"rerun+http://{host}:{port}/proxy"
+        family = socket.AF_INET6 if bind == "::1" else socket.AF_INET
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                with socket.socket(family) as c:
+                    c.settimeout(2)
+                    c.connect((host.strip("[]"), port))
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+    finally:
+        assert rec is not None
+        rec.close()
+        stream = _served.pop("stream", None)
+        _served.clear()
+        if stream is not None:
+            stream.disconnect()

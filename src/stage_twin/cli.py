@@ -907,12 +907,16 @@ def _cmd_sweep_plot(args: argparse.Namespace) -> int:
     from .study.sweep import load_sweep
 
     meta = args.folder / "sweep.json"
-    if not meta.is_file():
+    try:
+        found = meta.is_file()
+    except OSError as exc:  # a name too long
+        raise UsageError(f"{args.folder}: {exc.strerror}") from None
+    if not found:
         raise UsageError(f"{args.folder} is not a sweep folder (no sweep.json)")
     try:
         spec = json.loads(meta.read_text(encoding="utf-8"))["spec"]
         params = [g[0] for g in spec["grid"]] + [r[0] for r in spec["random"]]
-    except (ValueError, KeyError, TypeError, IndexError):  # ValueError: bad JSON or UTF-8
+    except (ValueError, KeyError, TypeError, IndexError, RecursionError):  # ValueError: bad JSON or UTF-8
         raise UsageError(f"{meta} is not the sweep.json of a sweep (written by stage-twin sweep)") from None
     rows = load_sweep(args.folder)
     if not params or not rows:
@@ -971,7 +975,66 @@ def _cmd_mismatch(args: argparse.Namespace) -> int:
     return 0
 
 
+class StdoutError(UsageError):
+    """Standard output cannot be written (a reader that closed it early, ``| head -1``;
+    a full device, ``> /dev/full``): one line on stderr, exit code 2."""
+
+
+class _GuardedStdout:
+    """``sys.stdout`` whose first failed write or flush raises ``StdoutError``
+    (later ones are dropped: the command is already ending on it)."""
+
+    def __init__(self, stream: Any):
+        self._stream = stream
+        self.failed: StdoutError | None = None
+
+    def _guard(self, call: Callable[[], Any]) -> Any:
+        if self.failed is not None:
+            return None
+        try:
+            return call()
+        except OSError as exc:
+            why = "the reader closed it early" if isinstance(exc, BrokenPipeError) else exc.strerror
+            self.failed = StdoutError(
+                f"cannot write to standard output ({why}); results already written stay"
+            )
+            raise self.failed from None
+
+    def write(self, text: str) -> Any:
+        return self._guard(lambda: self._stream.write(text))
+
+    def flush(self) -> None:
+        self._guard(self._stream.flush)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command (module doc). Standard output that cannot be written ends it
+    in one line and exit code 2 (``StdoutError``), never a traceback."""
+    real = sys.stdout
+    guarded = _GuardedStdout(real)
+    sys.stdout = guarded
+    try:
+        code = _main(argv)
+        sys.stdout.flush()
+    except StdoutError as exc:
+        print(f"stage-twin: error: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        sys.stdout = real
+    if guarded.failed is not None:
+        code = 2
+        if real is sys.__stdout__:  # the exit's flush of it would print a traceback
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, real.fileno())  # type: ignore[union-attr]
+                os.close(devnull)
+    return code
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     handlers = {
@@ -1017,8 +1080,12 @@ def run_script(main: Callable[[list[str]], int], argv: list[str]) -> int:
 
 
 def _one_line(exc: BaseException) -> str:
-    """The message of ``exc`` on one line."""
-    return " ".join(str(exc).split()) or type(exc).__name__
+    """The message of ``exc`` on one line: a newline, an escape or another control
+    character in it (in a path or a name the user gave) shown escaped, as Python
+    writes it, so it neither breaks the line nor drives the terminal."""
+    text = str(exc).strip()
+    shown = "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+    return shown or type(exc).__name__
 
 
 if __name__ == "__main__":  # pragma: no cover

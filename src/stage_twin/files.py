@@ -40,6 +40,7 @@ __all__ = [
     "atomic_path",
     "atomic_write",
     "check_output_dir",
+    "check_path_text",
     "check_run_name",
     "check_writable_target",
     "deferred_interrupt",
@@ -98,8 +99,15 @@ def _why(exc: OSError) -> str:
 
 def check_writable_target(path: Path, what: str = "output") -> Path:
     """Refuse ``path`` if it is a symbolic link or a folder (a file is to be
-    written there); returns it."""
+    written there), or a path the system cannot take (a name too long); returns it."""
     path = Path(path)
+    try:
+        return _check_writable_target(path, what)
+    except OSError as exc:
+        raise OutputError(f"{what} {_show(path)}: {_why(exc)}") from None
+
+
+def _check_writable_target(path: Path, what: str) -> Path:
     if path.is_symlink():
         raise OutputError(
             f"{what} {path} is a symbolic link (to {os.readlink(path)}); refusing to write "
@@ -118,8 +126,16 @@ def check_output_dir(
     in ``targets`` that is already a symbolic link or a folder there.
     ``allow_symlink=False``: ``path`` itself may not be a symbolic link (a
     folder the program makes inside the user's ``--out``). ``what`` names the
-    input in the message. Returns ``path``."""
+    input in the message. A path the system cannot take (a name longer than the
+    file system allows) is refused likewise. Returns ``path``."""
     path = Path(path)
+    try:
+        return _check_output_dir(path, what, allow_symlink, targets)
+    except OSError as exc:  # from a stat: ENAMETOOLONG, ELOOP, EACCES on a parent
+        raise OutputError(f"{what} {_show(path)}: {_why(exc)}") from None
+
+
+def _check_output_dir(path: Path, what: str, allow_symlink: bool, targets: Iterable[str]) -> Path:
     if path.is_symlink() and not allow_symlink:
         raise OutputError(
             f"{what} {path} is a symbolic link (to {os.readlink(path)}); refusing to write through it"
@@ -317,7 +333,23 @@ def path_argument(text: str) -> Path:
 
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty path (give a folder or file name)")
+    check_path_text(text, argparse.ArgumentTypeError)
     return Path(text)
+
+
+def check_path_text(text: str, error: type[Exception] = ParameterError, what: str = "") -> str:
+    """Refuse a path the result writers cannot take, before any work: bytes that
+    are not UTF-8 (Parquet and CSV writers need UTF-8 names) and control
+    characters (a newline, an escape) in it."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise error(
+            f"{what}{_show(text)} is not UTF-8 (the result files' writers need UTF-8 paths)"
+        ) from None
+    if any(not c.isprintable() for c in text):
+        raise error(f"{what}{_show(text)} holds a control character (a newline, a tab, an escape)")
+    return text
 
 
 def check_run_name(name: str, what: str) -> str:
@@ -326,5 +358,10 @@ def check_run_name(name: str, what: str) -> str:
     if not isinstance(name, str) or name.strip() in ("", ".", "..") or any(c in name for c in "/\\\0"):
         raise ParameterError(
             f"{what} {name!r} must be a non-empty name without '/' or '\\' (it names a results folder)"
+        )
+    if not name.isprintable():
+        raise ParameterError(
+            f"{what} {name!r} holds a control character or bytes that are not UTF-8 "
+            "(it names a results folder)"
         )
     return name

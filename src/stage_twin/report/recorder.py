@@ -327,7 +327,10 @@ class RerunRecorder:
             # Not stream.serve_grpc(): in rerun-sdk 0.41 it listens on 0.0.0.0 whatever it
             # prints, and takes no address; GrpcServerSink does.
             check_serve_address(bind, port)
-            self.stream.set_sinks(rr.GrpcServerSink(bind_ip=bind, port=port))
+            ip = _ip(bind)  # Rerun takes an IP literal, IPv6 in brackets ("localhost" and "::1" fail)
+            self.stream.set_sinks(
+                rr.GrpcServerSink(bind_ip=f"[{ip}]" if ip.version == 6 else str(ip), port=port)
+            )
             self.url = serve_url(bind, port)
             _served.update(url=self.url, stream=self.stream)
             self._owns_server = True

@@ -454,7 +454,7 @@ def check_sweep_folder(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
     if meta.is_file():
         try:
             theirs = json.loads(meta.read_text()).get("fingerprint")
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError, AttributeError):  # not the JSON object of a sweep
             theirs = None
         if theirs != mine:
             raise SweepFolderError(
