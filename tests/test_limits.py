@@ -410,3 +410,30 @@ def test_serve_binds_a_host_name_and_ipv6(bind, host, capsys):
         _served.clear()
         if stream is not None:
             stream.disconnect()
+
+
+# -- negative numbers in every form -------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv, flag, expected",
+    [
+        (["--target", "-1e2", "100", "1"], "target", [-100.0, 100.0, 1.0]),
+        (["--target", "100", "-1e2", "1"], "target", [100.0, -100.0, 1.0]),
+        (["--target", "-.5e2", "10", "-1E1"], "target", [-50.0, 10.0, -10.0]),
+        (["--target", "-1_000", "1_0", "-0.5"], "target", [-1000.0, 10.0, -0.5]),
+        (["--target", "-\uff11\uff10", "10", "0"], "target", [-10.0, 10.0, 0.0]),  # full-width digits
+        (["--target", "10", "10", "0", "--start", "-0", "1e-400", "-1e-320"], "start", [-0.0, 0.0, -1e-320]),
+    ],
+)
+def test_negative_numbers_in_scientific_notation_are_values(argv, flag, expected):
+    from stage_twin.cli import _build_parser
+
+    args = _build_parser().parse_args(["move", *(argv if "--target" in argv else ["--target", *argv])])
+    assert getattr(args, flag) == expected
+
+
+@pytest.mark.parametrize("value, needle", [("-inf", "'-inf' is not a finite number"), ("-1e999", "finite")])
+def test_a_negative_infinity_is_refused_as_a_value_not_taken_for_a_flag(value, needle, capsys):
+    rc, _, err = run(["move", "--target", value, "0", "0"], capsys)
+    assert_refused(rc, err, needle)

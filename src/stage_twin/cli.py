@@ -18,6 +18,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -46,8 +47,22 @@ class Interrupted(Exception):
     """Ctrl-C during a run: the message says what was kept and where; exit code 130."""
 
 
+_DIGITS = r"\d(?:_?\d)*"
+NEGATIVE_NUMBER = re.compile(
+    rf"^-(?:(?:{_DIGITS}(?:\.(?:{_DIGITS})?)?|\.{_DIGITS})(?:[eE][-+]?{_DIGITS})?|(?i:inf|infinity|nan))$"
+)
+"""A negative number in any form Python's ``float`` reads: ``-1e2``, ``-.5e2``,
+``-1_000``, ``-1e-320``, ``-inf`` (argparse's own pattern knows only ``-1`` and
+``-1.5`` and takes the rest for a flag: "expected 3 arguments")."""
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit code 2), like every other input error."""
+    """argparse with one-line errors (exit code 2), like every other input error,
+    and negative numbers in every form as values (``NEGATIVE_NUMBER``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
