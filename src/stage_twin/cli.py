@@ -18,6 +18,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import sys
 import traceback
 from collections.abc import Callable, Sequence
@@ -32,7 +33,8 @@ from .kinematics import MODEL_NAMES, SLIDING_LINES
 from .loop import MoveConfig
 from .params import ParameterError
 from .plant.twin import ModelError
-from .study.experiments import TABLE2, ResultsWriter, experiment_names, profile_names
+from .study.experiments import MAX_TRIALS, TABLE2, ResultsWriter, experiment_names, profile_names
+from .study.sweep import MAX_CASES
 
 __all__ = ["main"]
 
@@ -45,8 +47,22 @@ class Interrupted(Exception):
     """Ctrl-C during a run: the message says what was kept and where; exit code 130."""
 
 
+_DIGITS = r"\d(?:_?\d)*"
+NEGATIVE_NUMBER = re.compile(
+    rf"^-(?:(?:{_DIGITS}(?:\.(?:{_DIGITS})?)?|\.{_DIGITS})(?:[eE][-+]?{_DIGITS})?|(?i:inf|infinity|nan))$"
+)
+"""A negative number in any form Python's ``float`` reads: ``-1e2``, ``-.5e2``,
+``-1_000``, ``-1e-320``, ``-inf`` (argparse's own pattern knows only ``-1`` and
+``-1.5`` and takes the rest for a flag: "expected 3 arguments")."""
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit code 2), like every other input error."""
+    """argparse with one-line errors (exit code 2), like every other input error,
+    and negative numbers in every form as values (``NEGATIVE_NUMBER``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -90,6 +106,17 @@ def seed_int(text: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"{v} must be >= 0 (a SeedSequence entropy)")
     return v
+
+
+def _add_cap(p: argparse.ArgumentParser, flag: str, default: int, what: str) -> None:
+    """--max-trials / --max-cases: the cap on the work a command is asked for, checked before it starts."""
+    p.add_argument(
+        flag,
+        type=positive_int,
+        default=default,
+        metavar="N",
+        help=f"refuse more than N {what} (default {default}), checked before anything starts",
+    )
 
 
 def _add_controller(p: argparse.ArgumentParser, model: bool = True, several: bool = False) -> None:
@@ -176,6 +203,7 @@ def _add_workers(p: argparse.ArgumentParser) -> None:
 def _add_trial_args(p: argparse.ArgumentParser, controllers: bool = False) -> None:
     """Flags shared by the commands that run the paper's experiments."""
     p.add_argument("--trials", type=positive_int, default=None, help="default: the experiment's (paper: 5)")
+    _add_cap(p, "--max-trials", MAX_TRIALS, "trials per experiment")
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--out", type=_path, default=Path("runs"))
     _add_controller(p, several=controllers)
@@ -259,6 +287,7 @@ def _build_parser() -> argparse.ArgumentParser:
     al.add_argument(
         "--trials", type=positive_int, default=None, help="Table II trials (default: the paper's 5)"
     )
+    _add_cap(al, "--max-trials", MAX_TRIALS, "trials per experiment")
     al.add_argument("--seed", type=seed_int, default=0)
     _add_workers(al)
     add_strict(al)
@@ -293,6 +322,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help=f"with an EXPERIMENT (default {MoveConfig.controller})",
     )
     sw.add_argument("--out", type=_path, default=None, help="results folder (default runs/sweep/<name>)")
+    _add_cap(sw, "--max-cases", MAX_CASES, "cases")
     sw.add_argument(
         "--workers",
         type=positive_int,
@@ -430,6 +460,12 @@ def _prepare(
     specs = [load_experiment(name) for name in names]
     _controller_options(args)  # refuses a flag the controller would ignore, before any folder is made
     planned = [args.trials or spec.trials for spec in specs]
+    cap = getattr(args, "max_trials", MAX_TRIALS)
+    if max(planned) > cap:
+        raise UsageError(
+            f"--trials {max(planned)} is more than the cap of {cap} trials per experiment "
+            "(--max-trials N raises it)"
+        )
     check_recording_args(args, [(prefix + spec.name, n) for spec, n in zip(specs, planned)], several_runs)
     check_output_dir(out_root, "--out")
     return [ResultsWriter(out_root / spec.name, spec, n) for spec, n in zip(specs, planned)]
@@ -761,7 +797,7 @@ def _sweep_spec(args: argparse.Namespace) -> Any:
         if given:
             flag = "--" + given[0].replace("_", "-")
             raise UsageError(f"{flag} goes with an EXPERIMENT; a sweep TOML sets it itself")
-        return load_sweep_spec(Path(args.what))
+        return load_sweep_spec(Path(args.what), args.max_cases)
     if args.what not in experiment_names():
         raise UsageError(f"sweep {args.what!r}: give a .toml file or one of {', '.join(experiment_names())}")
     params = [parse_param(p) for p in args.param or []]
@@ -775,6 +811,7 @@ def _sweep_spec(args: argparse.Namespace) -> Any:
         seed=args.seed or 0,
         max_time=args.max_time if args.max_time is not None else MoveConfig.max_time,
         controller=args.controller or MoveConfig.controller,
+        max_cases=args.max_cases,
     )
 
 
@@ -830,13 +867,13 @@ def _import_matplotlib_meanwhile() -> None:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from .study.sweep import build_cases, check_sweep_folder, format_rows, load_sweep, run_sweep
+    from .study.sweep import check_sweep_folder, count_cases, format_rows, load_sweep, run_sweep
 
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler goes with --executor dask")
     spec = _sweep_spec(args)
     out = args.out or Path("runs") / "sweep" / spec.name
-    n = len(build_cases(spec))
+    n = count_cases(spec)  # within --max-cases (checked with the spec)
     check_sweep_folder(out, spec, args.resume)  # before anything is printed or started
     if args.executor == "process":
         from .study.experiments import start_worker_server
@@ -885,12 +922,16 @@ def _cmd_sweep_plot(args: argparse.Namespace) -> int:
     from .study.sweep import load_sweep
 
     meta = args.folder / "sweep.json"
-    if not meta.is_file():
+    try:
+        found = meta.is_file()
+    except OSError as exc:  # a name too long
+        raise UsageError(f"{args.folder}: {exc.strerror}") from None
+    if not found:
         raise UsageError(f"{args.folder} is not a sweep folder (no sweep.json)")
     try:
         spec = json.loads(meta.read_text(encoding="utf-8"))["spec"]
         params = [g[0] for g in spec["grid"]] + [r[0] for r in spec["random"]]
-    except (ValueError, KeyError, TypeError, IndexError):  # ValueError: bad JSON or UTF-8
+    except (ValueError, KeyError, TypeError, IndexError, RecursionError):  # ValueError: bad JSON or UTF-8
         raise UsageError(f"{meta} is not the sweep.json of a sweep (written by stage-twin sweep)") from None
     rows = load_sweep(args.folder)
     if not params or not rows:
@@ -949,7 +990,66 @@ def _cmd_mismatch(args: argparse.Namespace) -> int:
     return 0
 
 
+class StdoutError(UsageError):
+    """Standard output cannot be written (a reader that closed it early, ``| head -1``;
+    a full device, ``> /dev/full``): one line on stderr, exit code 2."""
+
+
+class _GuardedStdout:
+    """``sys.stdout`` whose first failed write or flush raises ``StdoutError``
+    (later ones are dropped: the command is already ending on it)."""
+
+    def __init__(self, stream: Any):
+        self._stream = stream
+        self.failed: StdoutError | None = None
+
+    def _guard(self, call: Callable[[], Any]) -> Any:
+        if self.failed is not None:
+            return None
+        try:
+            return call()
+        except OSError as exc:
+            why = "the reader closed it early" if isinstance(exc, BrokenPipeError) else exc.strerror
+            self.failed = StdoutError(
+                f"cannot write to standard output ({why}); results already written stay"
+            )
+            raise self.failed from None
+
+    def write(self, text: str) -> Any:
+        return self._guard(lambda: self._stream.write(text))
+
+    def flush(self) -> None:
+        self._guard(self._stream.flush)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command (module doc). Standard output that cannot be written ends it
+    in one line and exit code 2 (``StdoutError``), never a traceback."""
+    real = sys.stdout
+    guarded = _GuardedStdout(real)
+    sys.stdout = guarded
+    try:
+        code = _main(argv)
+        sys.stdout.flush()
+    except StdoutError as exc:
+        print(f"stage-twin: error: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        sys.stdout = real
+    if guarded.failed is not None:
+        code = 2
+        if real is sys.__stdout__:  # the exit's flush of it would print a traceback
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, real.fileno())  # type: ignore[union-attr]
+                os.close(devnull)
+    return code
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     handlers = {
@@ -995,8 +1095,12 @@ def run_script(main: Callable[[list[str]], int], argv: list[str]) -> int:
 
 
 def _one_line(exc: BaseException) -> str:
-    """The message of ``exc`` on one line."""
-    return " ".join(str(exc).split()) or type(exc).__name__
+    """The message of ``exc`` on one line: a newline, an escape or another control
+    character in it (in a path or a name the user gave) shown escaped, as Python
+    writes it, so it neither breaks the line nor drives the terminal."""
+    text = str(exc).strip()
+    shown = "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+    return shown or type(exc).__name__
 
 
 if __name__ == "__main__":  # pragma: no cover
