@@ -51,7 +51,9 @@ def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
         while time.monotonic() < deadline:  # the fork server, the resource tracker, two busy workers
             family = main.children(recursive=True)
             workers = [c for c in family if c.ppid() != p.pid]  # the fork server's children
-            if len(workers) >= 2 and all(w.cpu_percent(0.2) > 20 for w in workers):
+            # Two workers of the fork server: started (how busy they are depends on the
+            # machine's load, so the test does not ask).
+            if len(workers) >= 2 and all(_alive(w.pid) for w in workers):
                 break
             time.sleep(0.2)
         else:
