@@ -8,7 +8,8 @@ the registry and the experiment names from the TOML files shipped in
 ``stage_twin.experiments``. Output folders and recording flags are checked
 before the first trial; results are written as each trial finishes, so an
 error or Ctrl-C in a later trial loses nothing already written (exit codes:
-0 all converged, 1 some did not, 2 bad input, 130 interrupted).
+0 all converged, 1 some did not, 2 bad input, 3 the cluster went away (sweep,
+robustness: finished cases kept, --resume finishes), 130 interrupted).
 """
 
 from __future__ import annotations
@@ -173,6 +174,41 @@ def _add_workers(p: argparse.ArgumentParser) -> None:
     )
 
 
+def scheduler_address(text: str) -> str:
+    """--scheduler: a non-empty address ('' would silently start a local cluster)."""
+    from .study.executors import check_scheduler
+
+    try:
+        return check_scheduler(text)
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--scheduler ")) from None
+
+
+def _add_executor_args(p: argparse.ArgumentParser) -> None:
+    """--workers, --executor, --scheduler of sweep and robustness."""
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="worker processes (default: the number of cores; at most one per case); "
+        "not with --scheduler, whose cluster has its own workers",
+    )
+    p.add_argument(
+        "--executor",
+        choices=("process", "dask", "serial"),
+        default="process",
+        help="a process pool (default), a Dask cluster (--scheduler, else a local one) or this process",
+    )
+    p.add_argument(
+        "--scheduler",
+        type=scheduler_address,
+        default=None,
+        metavar="ADDRESS",
+        help="with --executor dask: the scheduler, e.g. tcp://10.0.0.5:8786 (one case per worker thread; "
+        "exit code 3 if it goes away: the finished cases are kept, --resume runs the rest)",
+    )
+
+
 def _add_trial_args(p: argparse.ArgumentParser, controllers: bool = False) -> None:
     """Flags shared by the commands that run the paper's experiments."""
     p.add_argument("--trials", type=positive_int, default=None, help="default: the experiment's (paper: 5)")
@@ -188,7 +224,8 @@ def _build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="stage-twin",
         description="MuJoCo digital twin of the Park & Desai (2016) underactuated XY-theta stage. "
-        "Exit codes: 0 all converged, 1 some did not, 2 bad input, 130 interrupted.",
+        "Exit codes: 0 all converged, 1 some did not, 2 bad input, 3 the cluster went away "
+        "(sweep, robustness: finished cases kept, --resume finishes), 130 interrupted.",
     )
     parser.add_argument(
         "--debug",
@@ -293,26 +330,11 @@ def _build_parser() -> argparse.ArgumentParser:
         help=f"with an EXPERIMENT (default {MoveConfig.controller})",
     )
     sw.add_argument("--out", type=_path, default=None, help="results folder (default runs/sweep/<name>)")
-    sw.add_argument(
-        "--workers",
-        type=positive_int,
-        default=os.cpu_count() or 1,
-        help="worker processes (default: the number of cores; at most one per case)",
-    )
-    sw.add_argument(
-        "--executor",
-        choices=("process", "dask", "serial"),
-        default="process",
-        help="a process pool (default), a Dask cluster (--scheduler, else a local one) or this process",
-    )
-    sw.add_argument(
-        "--scheduler",
-        default=None,
-        metavar="ADDRESS",
-        help="with --executor dask: the scheduler, e.g. tcp://10.0.0.5:8786",
-    )
+    _add_executor_args(sw)
     sw.add_argument("--resume", action="store_true", help="finish the sweep already in --out")
     sw.add_argument("--no-maps", action="store_true", help="do not draw the robustness maps at the end")
+
+    _add_robustness_parser(sub)
 
     sp = sub.add_parser("sweep-plot", help="robustness maps (heat maps) of a finished or partial sweep")
     sp.add_argument("folder", type=_path, help="a sweep's --out folder")
@@ -778,41 +800,6 @@ def _sweep_spec(args: argparse.Namespace) -> Any:
     )
 
 
-def _executor(args: argparse.Namespace, n_cases: int) -> contextlib.AbstractContextManager:
-    """The Executor of --executor (None: run_sweep's own process pool)."""
-    import concurrent.futures as cf
-
-    if args.executor == "serial":
-        return cf.ThreadPoolExecutor(max_workers=1)
-    if args.executor != "dask":
-        return contextlib.nullcontext()
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise UsageError(
-            "--executor dask needs dask[distributed] (pip install 'dask[distributed]')"
-        ) from None
-
-    @contextlib.contextmanager
-    def dask() -> Any:
-        if args.scheduler:
-            try:
-                client = Client(args.scheduler, timeout=10)
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise UsageError(f"--scheduler {args.scheduler}: {exc}") from None
-            with client:
-                yield client.get_executor()
-        else:
-            n = min(args.workers, n_cases)
-            with (
-                LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as c,
-                Client(c) as client,
-            ):
-                yield client.get_executor()
-
-    return dask()
-
-
 def _import_matplotlib_meanwhile() -> None:
     """Import matplotlib for the maps (~0.4 s) on a thread while this one goes on;
     a failure shows when the maps are drawn."""
@@ -827,41 +814,82 @@ def _import_matplotlib_meanwhile() -> None:
     threading.Thread(target=load, name="import matplotlib", daemon=True).start()  # an exit does not wait
 
 
-def _cmd_sweep(args: argparse.Namespace) -> int:
+def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: int, **kw: Any) -> Any:
+    """Run the cases of ``spec`` (a sweep, or a suite with its ``cases`` and ``run``)
+    on --executor with a progress bar; returns the ``SweepReport``, or None when
+    the executor lost cases (printed in one line: exit code 3)."""
     from tqdm import tqdm
 
-    from .study.sweep import build_cases, check_sweep_folder, format_rows, load_sweep, run_sweep
+    from .study.executors import open_executor
+    from .study.sweep import ExecutorLost, run_sweep
 
-    if args.scheduler and args.executor != "dask":
-        raise UsageError("--scheduler goes with --executor dask")
-    spec = _sweep_spec(args)
-    out = args.out or Path("runs") / "sweep" / spec.name
-    n = len(build_cases(spec))
-    check_sweep_folder(out, spec, args.resume)  # before anything is printed or started
     if args.executor == "process":
         from .study.experiments import start_worker_server
 
         start_worker_server()  # the workers' imports go on beside this process's
+    failed = 0
+    bar = tqdm(total=None, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True, delay=0.5)
+    with bar, open_executor(args.executor, n, args.workers, args.scheduler, warn=bar.write) as runner:
+        print(f"{label}: {n} case(s) on {runner.where}, results in {out}/", flush=True)
+        for w in runner.warnings:
+            bar.write(w)
+
+        def on_start(todo: int, on_disk: int) -> None:
+            bar.reset(total=todo)  # what is left to run, not what is on disk already
+            if on_disk:
+                bar.write(f"{on_disk} case(s) already on disk, {todo} to run")
+
+        def progress(row: dict[str, Any]) -> None:
+            nonlocal failed
+            failed += not row["converged"]
+            bar.set_postfix(failed=failed)
+            bar.update(1)
+
+        try:
+            return run_sweep(
+                spec,
+                out,
+                executor=runner.executor,
+                workers=runner.workers,
+                resume=args.resume,
+                progress=progress,
+                slots=runner.slots,
+                poll=runner.poll,
+                on_start=on_start,
+                **kw,
+            )
+        except ExecutorLost as exc:
+            bar.close()
+            where = (
+                f"the Dask scheduler {args.scheduler}" if args.scheduler else f"the {args.executor} executor"
+            )
+            print(
+                f"stage-twin: error: {where} went away ({exc}); {exc.ran} case(s) finished in this run, "
+                f"every finished case kept in {out}/ (run again with --resume to finish)",
+                file=sys.stderr,
+            )
+            return None
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .study.executors import EXIT_EXECUTOR_LOST
+    from .study.sweep import build_cases, check_sweep_folder, format_rows, load_sweep
+
+    if args.scheduler and args.executor != "dask":
+        raise UsageError("--scheduler goes with --executor dask")
+    if args.scheduler and args.workers is not None:
+        raise UsageError(
+            "--workers does not go with --scheduler: the cluster runs on the workers started on it"
+        )
+    spec = _sweep_spec(args)
+    out = args.out or Path("runs") / "sweep" / spec.name
+    n = len(build_cases(spec))
+    check_sweep_folder(out, spec, args.resume)  # before anything is printed or started
     if spec.parameters and not args.no_maps:
         _import_matplotlib_meanwhile()  # while the cases run
-    workers = min(args.workers, n)
-    failed = 0
-    with _executor(args, n) as executor:  # a --scheduler that does not answer is refused first
-        print(
-            f"sweep {spec.name!r}: {n} case(s) on {workers} {args.executor} worker(s), results in {out}/",
-            flush=True,
-        )
-        with tqdm(total=n, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True) as bar:
-
-            def progress(row: dict[str, Any]) -> None:
-                nonlocal failed
-                failed += not row["converged"]
-                bar.set_postfix(failed=failed)
-                bar.update(1)
-
-            report = run_sweep(
-                spec, out, executor=executor, workers=workers, resume=args.resume, progress=progress
-            )
+    report = _run_cases(args, spec, out, f"sweep {spec.name!r}", n)
+    if report is None:
+        return EXIT_EXECUTOR_LOST
     rows = load_sweep(out)
     print(f"ran {report.ran} case(s), {report.skipped} already on disk")
     print(format_rows(rows, spec.parameters))
@@ -900,6 +928,95 @@ def _cmd_sweep_plot(args: argparse.Namespace) -> int:
     paths = draw_maps(rows, params, args.folder, grid=not spec["random"])
     print(f"written: {', '.join(map(str, paths))}")
     return 0
+
+
+def _add_robustness_parser(sub: Any) -> None:
+    rb = sub.add_parser(
+        "robustness",
+        help="the robustness benchmark: a suite of named conditions x runs x every registered "
+        "controller, then its leaderboard; resumable",
+    )
+    rb.add_argument("suite", type=_path, metavar="SUITE.toml", help="a suite (experiments/suite_*.toml)")
+    rb.add_argument("--out", type=_path, default=None, help="results folder (default runs/robustness/<name>)")
+    _add_executor_args(rb)
+    rb.add_argument("--resume", action="store_true", help="finish the suite already in --out")
+    rb.add_argument(
+        "--max-cases",
+        type=positive_int,
+        default=MAX_CASES,
+        help=f"refuse a suite of more cases than this (default {MAX_CASES})",
+    )
+    rb.add_argument(
+        "--condition",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="run only this condition of the suite (repeat for several; --resume runs the rest later)",
+    )
+    rb.add_argument("--no-maps", action="store_true", help="do not draw the maps at the end")
+
+
+MAX_CASES = 10_000
+"""``robustness --max-cases`` default: about 6 h on two cores at 4 s a case."""
+
+
+def _cmd_robustness(args: argparse.Namespace) -> int:
+    from .study.executors import EXIT_EXECUTOR_LOST
+    from .study.robustness import build_suite_cases, load_suite, run_suite_case, select_conditions
+    from .study.sweep import check_sweep_folder, load_sweep
+
+    if args.scheduler and args.executor != "dask":
+        raise UsageError("--scheduler goes with --executor dask")
+    if args.scheduler and args.workers is not None:
+        raise UsageError(
+            "--workers does not go with --scheduler: the cluster runs on the workers started on it"
+        )
+    suite = load_suite(args.suite)
+    cases = build_suite_cases(suite, select_conditions(suite, args.condition))
+    if len(cases) > args.max_cases:
+        raise UsageError(
+            f"suite {suite.name!r}: {len(cases)} cases exceed --max-cases {args.max_cases} "
+            "(raise --max-cases, or run some conditions with --condition)"
+        )
+    out = args.out or Path("runs") / "robustness" / suite.name
+    check_sweep_folder(out, suite, args.resume)  # before anything is printed or started
+    if not args.no_maps:
+        _import_matplotlib_meanwhile()  # while the cases run
+    label = (
+        f"robustness {suite.name!r} ({len(suite.controllers)} controller(s): {', '.join(suite.controllers)})"
+    )
+    report = _run_cases(args, suite, out, label, len(cases), cases=cases, run=run_suite_case)
+    if report is None:
+        return EXIT_EXECUTOR_LOST
+    rows = load_sweep(out)
+    print(f"ran {report.ran} case(s), {report.skipped} already on disk")
+    if rows:
+        print(_suite_report(rows, out, suite.name, maps=not args.no_maps))
+    if report.interrupted:
+        print(
+            f"stage-twin: interrupted; {report.ran} finished case(s) kept in {out}/ "
+            "(run again with --resume to finish)",
+            file=sys.stderr,
+        )
+        return 130
+    return 0 if all(r["converged"] for r in rows) else 1
+
+
+def _suite_report(rows: list[dict[str, Any]], out: Path, title: str, maps: bool = True) -> str:
+    """Write the leaderboard (and maps) of ``rows`` into ``out``; the text to print."""
+    from .report.leaderboard import condition_map, format_leaderboard, leaderboard, write_leaderboard
+
+    paths = list(write_leaderboard(rows, out, title).values())
+    if maps:
+        from .report.maps import draw_maps
+
+        paths.append(condition_map(rows, out / "map_conditions.png"))
+        for cond in dict.fromkeys(r["condition"] for r in rows):
+            sel = [r for r in rows if r["condition"] == cond]
+            params = [k for k in sel[0] if "." in k]  # the swept group.field columns
+            if params:
+                paths += draw_maps(sel, params, out, prefix=f"map_{cond}_")
+    return f"{format_leaderboard(leaderboard(rows))}\nwritten: {', '.join(map(str, paths))}"
 
 
 def _add_tour_parser(sub: Any) -> None:
@@ -959,6 +1076,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "mismatch": _cmd_mismatch,
         "sweep": _cmd_sweep,
         "sweep-plot": _cmd_sweep_plot,
+        "robustness": _cmd_robustness,
         "tour": _cmd_tour,
     }
     try:

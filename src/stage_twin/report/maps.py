@@ -4,9 +4,14 @@ For every pair of swept parameters, one figure: a row per (controller,
 experiment), two heat maps per row, the success rate (converged trials over
 all trials at that point, pooled over any other parameters) and the median
 final position error by ground truth, sqrt(e_x^2 + e_y^2) [um, log colour
-scale], with the 50 % success contour drawn on both (the boundary). A sweep
-of one parameter draws strips. Random (non-grid) samples are drawn as
-scatter plots coloured the same way. Reads rows; runs nothing.
+scale], with the 50 % success contour drawn on both (the boundary). Each
+cell prints its value and its trial count; a cell where no trial converged
+is hatched grey on the error panel, not coloured (its error is a failure's,
+not a precision), and the error colour scale spans the coloured cells and
+at least one decade. A sweep of one parameter draws strips. Random
+(non-grid) samples are drawn as scatter plots coloured the same way, a trial
+that did not converge as a grey cross on the error panel. Reads rows; runs
+nothing.
 """
 
 from __future__ import annotations
@@ -49,9 +54,25 @@ def map_data(rows: list[dict[str, Any]], px: str, py: str | None) -> dict[tuple[
     return out
 
 
-def draw_maps(rows: list[dict[str, Any]], params: list[str], out_dir: Path, grid: bool = True) -> list[Path]:
-    """One PNG per pair of ``params`` (``map_<a>__<b>.png``); returns the paths."""
+def _error_norm(values: np.ndarray) -> Any:
+    """A log colour scale over the finite ``values`` [um], at least one decade wide."""
     from matplotlib.colors import LogNorm
+
+    v = values[np.isfinite(values)]
+    lo = max(float(v.min()), 1e-3) if v.size else 1e-3
+    hi = max(float(v.max()) if v.size else lo, 10 * lo)
+    return LogNorm(vmin=lo, vmax=hi)
+
+
+def _label(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def draw_maps(
+    rows: list[dict[str, Any]], params: list[str], out_dir: Path, grid: bool = True, prefix: str = "map_"
+) -> list[Path]:
+    """One PNG per pair of ``params`` (``<prefix><a>__<b>.png``); returns the paths."""
+    from matplotlib.patches import Rectangle
 
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -62,27 +83,23 @@ def draw_maps(rows: list[dict[str, Any]], params: list[str], out_dir: Path, grid
         fig, axes = plt.subplots(len(data), 2, figsize=(11, 3.6 * len(data)), squeeze=False)
         for row_ax, ((ctl, exp), d) in zip(axes, data.items()):
             xs, ys = d["x"], d["y"]
+            none = (d["count"] > 0) & (d["rate"] == 0)  # no trial converged
+            err = np.where(none, np.nan, d["error_um"])
             for ax, field, title, kw in (
                 (row_ax[0], "rate", "success rate", {"vmin": 0.0, "vmax": 1.0, "cmap": "RdYlGn"}),
                 (
                     row_ax[1],
                     "error_um",
-                    "median final error (um, ground truth)",
-                    {
-                        "norm": LogNorm(
-                            vmin=max(np.nanmin(d["error_um"]), 1e-3), vmax=max(np.nanmax(d["error_um"]), 1e-2)
-                        ),
-                        "cmap": "viridis_r",
-                    },
+                    "median final error (um, ground truth; hatched: none converged)",
+                    {"norm": _error_norm(err if grid else np.array([])), "cmap": "viridis_r"},
                 ),
             ):
                 if grid:
-                    im = ax.imshow(d[field], origin="lower", aspect="auto", **kw)
-                    ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs])
+                    shown = d["rate"] if field == "rate" else np.ma.masked_invalid(err)
+                    im = ax.imshow(shown, origin="lower", aspect="auto", **kw)
+                    ax.set_xticks(range(len(xs)), [_label(v) for v in xs])
                     if py:
-                        ax.set_yticks(
-                            range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys]
-                        )
+                        ax.set_yticks(range(len(ys)), [_label(v) for v in ys])
                     else:
                         ax.set_yticks([])
                     if (
@@ -93,35 +110,55 @@ def draw_maps(rows: list[dict[str, Any]], params: list[str], out_dir: Path, grid
                     ):
                         ax.contour(d["rate"], levels=[0.5], colors="k", linewidths=1.5)
                     for (j, i), n in np.ndenumerate(d["count"]):
-                        if n:
-                            ax.text(
-                                i,
-                                j,
-                                f"{d['rate'][j, i]:.0%}" if field == "rate" else f"{d['error_um'][j, i]:.2g}",
-                                ha="center",
-                                va="center",
-                                fontsize=7,
+                        if not n:
+                            continue
+                        if field == "error_um" and none[j, i]:
+                            ax.add_patch(
+                                Rectangle(
+                                    (i - 0.5, j - 0.5),
+                                    1,
+                                    1,
+                                    facecolor="0.85",
+                                    edgecolor="0.5",
+                                    hatch="///",
+                                    lw=0,
+                                )
                             )
+                            text = "none\nconverged"
+                        elif field == "rate":
+                            text = f"{d['rate'][j, i]:.0%}"
+                        else:
+                            text = f"{d['error_um'][j, i]:.2g}"
+                        ax.text(i, j, f"{text}\nn={n}", ha="center", va="center", fontsize=7)
                 else:
                     sel = [r for r in rows if (r["controller"], r["experiment"]) == (ctl, exp)]
-                    vals = (
-                        [float(r["converged"]) for r in sel]
-                        if field == "rate"
-                        else [max(_error_um(r), 1e-3) for r in sel]
-                    )
-                    im = ax.scatter(
-                        [r[px] for r in sel],
-                        [r[py] for r in sel] if py else np.zeros(len(sel)),
-                        c=vals,
-                        s=30,
-                        **kw,
-                    )
+                    xv = [r[px] for r in sel]
+                    yv = [r[py] for r in sel] if py else list(np.zeros(len(sel)))
+                    if field == "rate":
+                        im = ax.scatter(xv, yv, c=[float(r["converged"]) for r in sel], s=30, **kw)
+                    else:
+                        ok = [k for k, r in enumerate(sel) if r["converged"]]
+                        bad = [k for k, r in enumerate(sel) if not r["converged"]]
+                        vals = np.array([max(_error_um(sel[k]), 1e-3) for k in ok])
+                        kw = {**kw, "norm": _error_norm(vals)}
+                        im = ax.scatter([xv[k] for k in ok], [yv[k] for k in ok], c=vals, s=30, **kw)
+                        if bad:
+                            ax.scatter(
+                                [xv[k] for k in bad],
+                                [yv[k] for k in bad],
+                                marker="x",
+                                c="0.5",
+                                s=30,
+                                label="did not converge",
+                            )
+                            ax.legend(loc="best", fontsize=7)
                 fig.colorbar(im, ax=ax, shrink=0.9)
                 ax.set(xlabel=px, ylabel=py or "", title=f"{ctl}, {exp}: {title}")
+                ax.title.set_fontsize(9)
         fig.suptitle(
             f"Robustness map: {px}" + (f" x {py}" if py else "") + " (black line: 50 % of trials converge)"
         )
         fig.tight_layout(rect=(0, 0, 1, 1 - 0.4 / (3.6 * len(data))))  # room for the suptitle
-        path = out_dir / (f"map_{px}__{py}.png" if py else f"map_{px}.png")
+        path = out_dir / (f"{prefix}{px}__{py}.png" if py else f"{prefix}{px}.png")
         paths.append(save_png(fig, path, dpi=100))
     return paths

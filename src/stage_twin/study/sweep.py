@@ -16,8 +16,13 @@ each finished case is written at once, atomically, as
 ``part-<case_id>.parquet`` carrying its case fingerprint; ``.lock`` keeps a
 second sweep out while one runs. Resuming (``resume=True``) runs only the
 cases whose part is missing or does not carry the fingerprint of the same
-case; a folder made by another sweep is refused. Ctrl-C stops handing out
-cases, waits for the ones running and keeps their rows.
+case; a folder made by another sweep is refused. At most ``slots()`` cases
+are handed out at once (the pool's workers, a cluster's worker threads), so
+Ctrl-C stops handing out cases, waits for the ones running and keeps their
+rows; an executor that loses cases it was given (a Dask scheduler gone, a
+broken process pool) ends the sweep with ``ExecutorLost``, every finished
+row kept (``stage_twin.study.robustness`` runs its suites on the same
+``run_sweep``).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ import itertools
 import json
 import math
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,6 +57,7 @@ from .experiments import (
 )
 
 __all__ = [
+    "ExecutorLost",
     "SweepCase",
     "SweepReport",
     "SweepSpec",
@@ -61,6 +67,7 @@ __all__ = [
     "load_sweep",
     "load_sweep_spec",
     "parse_param",
+    "pending_cases",
     "run_case",
     "run_sweep",
     "spec_from_grid",
@@ -85,6 +92,15 @@ SPEC_KEYS = {
 
 class SweepFolderError(ParameterError):
     """The output folder holds another sweep, or is in use."""
+
+
+class ExecutorLost(RuntimeError):
+    """The executor lost cases it was given (a Dask cluster went away, a worker
+    process pool broke); the finished rows are on disk (``ran`` of them in this run)."""
+
+    def __init__(self, message: str, ran: int) -> None:
+        super().__init__(message)
+        self.ran = ran
 
 
 @dataclass(frozen=True)
@@ -376,9 +392,10 @@ def _done(out_dir: Path, case: SweepCase) -> bool:
         return False
 
 
-def check_sweep_folder(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
+def check_sweep_folder(out_dir: Path, spec: Any, resume: bool) -> None:
     """Refuse ``out_dir`` (``SweepFolderError``, one line) unless it can take ``spec``:
-    a new or empty folder without ``resume``, or this sweep's folder with it."""
+    a new or empty folder without ``resume``, or this sweep's folder with it.
+    ``spec``: a ``SweepSpec`` or any dataclass with a ``fingerprint()`` (a suite)."""
     from ..files import check_output_dir
 
     check_output_dir(out_dir, "--out")
@@ -408,7 +425,7 @@ def check_sweep_folder(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
 
 
 @contextlib.contextmanager
-def _folder(out_dir: Path, spec: SweepSpec, n_cases: int, resume: bool) -> Iterator[None]:
+def _folder(out_dir: Path, spec: Any, n_cases: int, resume: bool) -> Iterator[None]:
     """Claim ``out_dir`` for ``spec``: check what it holds, lock it, write sweep.json."""
     from ..files import write_json
 
@@ -443,29 +460,49 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def pending_cases(out_dir: Path, cases: Sequence[SweepCase]) -> list[SweepCase]:
+    """The cases of ``cases`` whose part in ``out_dir`` is missing or not theirs."""
+    return [c for c in cases if not _done(Path(out_dir), c)]
+
+
 def run_sweep(
-    spec: SweepSpec,
+    spec: Any,
     out_dir: Path,
     executor: cf.Executor | None = None,
     workers: int = 2,
     resume: bool = False,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    cases: Sequence[SweepCase] | None = None,
+    run: Callable[[Any], dict[str, Any]] = run_case,
+    slots: Callable[[], int] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+    poll: Callable[[], None] | None = None,
 ) -> SweepReport:
     """Run the cases of ``spec`` not yet in ``out_dir``; write each row as it finishes.
-    ``executor`` defaults to a process pool of ``workers`` (at most one per case)."""
+
+    ``executor`` defaults to a process pool of ``workers`` (at most one per case).
+    ``cases`` (default ``build_cases(spec)``) and ``run`` (default ``run_case``)
+    let a suite run its own cases under its own fingerprint. ``slots()``: how
+    many cases to keep handed out (default: the pool's workers; with a given
+    executor, every case); ``on_start(to_run, on_disk)`` is called once the
+    folder is claimed; ``poll()`` about once a second while cases run."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     from ..files import atomic_path, deferred_interrupt
 
-    cases = build_cases(spec)
+    cases = build_cases(spec) if cases is None else list(cases)
     with _folder(Path(out_dir), spec, len(cases), resume):
-        todo = [c for c in cases if not _done(out_dir, c)]
+        todo = pending_cases(out_dir, cases)
+        if on_start:
+            on_start(len(todo), len(cases) - len(todo))
         if not todo:
             return SweepReport(0, len(cases))
         own = executor is None
         pool = worker_pool(max(1, min(workers, len(todo)))) if executor is None else executor
-        window = max(1, min(workers, len(todo))) if own else len(todo)
+        if slots is None:
+            fixed = max(1, min(workers, len(todo))) if own else len(todo)
+            slots = lambda: fixed
         pending = iter(todo)
         running: set[cf.Future] = set()
         ran, interrupted = 0, False
@@ -474,8 +511,9 @@ def run_sweep(
             # A Ctrl-C is taken once the cases are handed over: inside a worker's start
             # it can leave the pool waiting for a process that never comes.
             with deferred_interrupt():
-                for case in itertools.islice(pending, window - len(running)):
-                    running.add(pool.submit(run_case, case))
+                free = max(1, slots()) - len(running)
+                for case in itertools.islice(pending, max(0, free)):
+                    running.add(pool.submit(run, case))
 
         def write(row: dict[str, Any]) -> None:
             with atomic_path(_part(out_dir, row["case_id"])) as tmp:  # a part on disk is always whole
@@ -483,21 +521,38 @@ def run_sweep(
             if progress:
                 progress(row)
 
+        def lost(exc: BaseException) -> ExecutorLost:
+            what = "cancelled" if isinstance(exc, cf.CancelledError) else " ".join(str(exc).split())
+            return ExecutorLost(
+                f"the executor lost a case it was given ({type(exc).__name__}{': ' + what if what else ''})",
+                ran,
+            )
+
         try:
             while True:
                 try:
                     submit()
                     if not running:
                         break
-                    done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+                    done, _ = cf.wait(running, timeout=1.0, return_when=cf.FIRST_COMPLETED)
+                    if poll:
+                        poll()
                 except KeyboardInterrupt:
                     interrupted = True  # hand out no more; let the running ones finish and keep them
                     pending = iter(())
                     done, _ = cf.wait(running)
+                gone: BaseException | None = None
                 for fut in done:
                     running.discard(fut)
-                    write(fut.result())
+                    try:
+                        row = fut.result()
+                    except (cf.CancelledError, cf.BrokenExecutor) as exc:
+                        gone = exc  # the others of this batch are written first
+                        continue
+                    write(row)
                     ran += 1
+                if gone is not None:
+                    raise lost(gone) from gone
         finally:
             if own:
                 pool.shutdown(cancel_futures=True)
