@@ -829,15 +829,16 @@ def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: in
         start_worker_server()  # the workers' imports go on beside this process's
     failed = 0
     bar = tqdm(total=None, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True, delay=0.5)
-    with bar, open_executor(args.executor, n, args.workers, args.scheduler, warn=bar.write) as runner:
+    say = lambda text: bar.write(text, file=sys.stderr)
+    with bar, open_executor(args.executor, n, args.workers, args.scheduler, warn=say) as runner:
         print(f"{label}: {n} case(s) on {runner.where}, results in {out}/", flush=True)
         for w in runner.warnings:
-            bar.write(w)
+            say(w)
 
         def on_start(todo: int, on_disk: int) -> None:
             bar.reset(total=todo)  # what is left to run, not what is on disk already
             if on_disk:
-                bar.write(f"{on_disk} case(s) already on disk, {todo} to run")
+                say(f"{on_disk} case(s) already on disk, {todo} to run")
 
         def progress(row: dict[str, Any]) -> None:
             nonlocal failed

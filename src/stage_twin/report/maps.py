@@ -33,8 +33,9 @@ def _error_um(r: dict[str, Any]) -> float:
 
 
 def map_data(rows: list[dict[str, Any]], px: str, py: str | None) -> dict[tuple[str, str], dict[str, Any]]:
-    """Per (controller, experiment): the grid values of ``px`` (and ``py``), and
-    success rate and median error [um] on that grid, shape (len(ys), len(xs))."""
+    """Per (controller, experiment): the grid values of ``px`` (and ``py``), and on
+    that grid, shape (len(ys), len(xs)): success rate, median error [um], trial
+    count, where no trial converged, and the errors coloured (NaN there)."""
     out: dict[tuple[str, str], dict[str, Any]] = {}
     groups = sorted({(r["controller"], r["experiment"]) for r in rows})
     for key in groups:
@@ -50,7 +51,17 @@ def map_data(rows: list[dict[str, Any]], px: str, py: str | None) -> dict[tuple[
                 count[j, i] = len(cell)
                 rate[j, i] = np.mean([bool(r["converged"]) for r in cell])
                 err[j, i] = float(np.median([_error_um(r) for r in cell]))
-        out[key] = {"x": xs, "y": ys, "rate": rate, "error_um": err, "count": count}
+        none = (count > 0) & (rate == 0)  # no trial converged: hatched, its error not coloured
+        shown = np.where(none, np.nan, err)
+        out[key] = {
+            "x": xs,
+            "y": ys,
+            "rate": rate,
+            "error_um": err,
+            "count": count,
+            "none_converged": none,
+            "error_shown_um": shown,
+        }
     return out
 
 
@@ -83,8 +94,7 @@ def draw_maps(
         fig, axes = plt.subplots(len(data), 2, figsize=(11, 3.6 * len(data)), squeeze=False)
         for row_ax, ((ctl, exp), d) in zip(axes, data.items()):
             xs, ys = d["x"], d["y"]
-            none = (d["count"] > 0) & (d["rate"] == 0)  # no trial converged
-            err = np.where(none, np.nan, d["error_um"])
+            none, err = d["none_converged"], d["error_shown_um"]
             for ax, field, title, kw in (
                 (row_ax[0], "rate", "success rate", {"vmin": 0.0, "vmax": 1.0, "cmap": "RdYlGn"}),
                 (

@@ -79,12 +79,15 @@ def _quiet_dask() -> Iterator[None]:
             logging.getLogger(n).setLevel(level)
 
 
-def _dask_threads(client: Any) -> int:
-    """Worker threads the scheduler has now (0 if it does not answer)."""
+def _dask_threads(client: Any, before: int = 0) -> int:
+    """Worker threads the scheduler has now (``before`` while the client is not
+    connected: it is then reconnecting, and the sweep loop sees the cases cancelled)."""
+    if getattr(client, "status", "running") != "running":
+        return before
     try:
         return int(sum(client.nthreads().values()))
     except Exception:  # a scheduler that went away: the sweep loop sees the cancelled cases
-        return 0
+        return before
 
 
 @contextlib.contextmanager
@@ -158,7 +161,7 @@ def _dask_runner(client: Any, name: str, say: Callable[[str], None]) -> Runner:
         if now - state["checked"] < 2.0:
             return
         state["checked"] = now
-        state["threads"] = _dask_threads(client)
+        state["threads"] = _dask_threads(client, state["threads"])
         if state["threads"] == 0 and not state["warned"]:
             say(f"warning: {name} has no worker: the cases wait (start one: dask worker {address})")
             state["warned"] = True

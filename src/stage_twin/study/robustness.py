@@ -286,8 +286,14 @@ def count_cases(suite: SuiteSpec) -> int:
 
 
 def run_suite_case(case: SuiteCase) -> dict[str, Any]:
-    """One move of a suite: the sweep row plus its condition and target [um, um, deg]."""
+    """One move of a suite: the sweep row plus its condition, its target [um, um, deg]
+    and the CPU time of the thread that ran it [s] (``cpu_time_s``: what a case costs a
+    core, however loaded the machine; it sizes suites, as ``wall_time_s`` cannot)."""
+    import time
+
+    cpu0 = time.thread_time()
     row = run_case(case)
+    row["cpu_time_s"] = time.thread_time() - cpu0
     row["condition"] = case.condition
     if case.target is not None:
         row["target_x_um"], row["target_y_um"], row["target_theta_deg"] = case.target

@@ -522,11 +522,9 @@ def run_sweep(
                 progress(row)
 
         def lost(exc: BaseException) -> ExecutorLost:
-            what = "cancelled" if isinstance(exc, cf.CancelledError) else " ".join(str(exc).split())
-            return ExecutorLost(
-                f"the executor lost a case it was given ({type(exc).__name__}{': ' + what if what else ''})",
-                ran,
-            )
+            if isinstance(exc, cf.CancelledError):
+                return ExecutorLost("a case it was given came back cancelled", ran)
+            return ExecutorLost(f"its workers broke: {' '.join(str(exc).split()) or type(exc).__name__}", ran)
 
         try:
             while True:
