@@ -467,3 +467,33 @@ def test_a_ctrl_c_on_the_serial_executor_runs_no_case_that_was_not_started(tmp_p
         )
     assert wait.fired and report.interrupted
     assert report.ran == 2 == len(load_sweep(tmp_path / "o")) < len(cases)
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--executor", "dask", "--scheduler", ""], "is empty"),
+        (["--executor", "dask", "--scheduler", "  "], "is empty"),
+        (
+            ["--executor", "dask", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"],
+            "--workers does not go",
+        ),
+    ],
+)
+def test_sweep_refuses_what_robustness_refuses_about_the_cluster(tmp_path, capsys, extra, needle):
+    try:
+        rc = main(["sweep", "exp1", "--out", str(tmp_path / "o"), *extra])
+    except SystemExit as exc:
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_dask_extra_is_declared_and_dev_keeps_it():
+    import tomllib
+
+    meta = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]
+    extras = meta["optional-dependencies"]
+    assert any(d.startswith("dask[distributed]") for d in extras["dask"])
+    assert any(d.startswith("dask[distributed]") for d in extras["dev"])

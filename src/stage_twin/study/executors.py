@@ -126,7 +126,7 @@ def open_executor(
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
-        raise ParameterError(f"--executor dask needs dask[distributed] ({DASK_HINT})") from None
+        raise ParameterError(f"--executor dask needs the [dask] extra ({DASK_HINT})") from None
     say = warn or (lambda text: print(text, file=sys.stderr, flush=True))
     with _quiet_dask():
         if scheduler is None:
