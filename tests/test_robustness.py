@@ -296,7 +296,9 @@ def test_serial_process_and_dask_runs_of_a_suite_give_the_same_rows(tmp_path):
         assert rc == 1  # 1.5 s is too short to settle
     rows = {ex: strip(load_sweep(tmp_path / ex)) for ex in ("serial", "process", "dask")}
     assert len(rows["serial"]) == 16 and rows["serial"] == rows["process"] == rows["dask"]
-    assert (tmp_path / "serial" / "leaderboard.md").read_text().count("| sliding_mode |") == 1
+    board = (tmp_path / "serial" / "leaderboard.md").read_text()
+    assert board.count("| sliding_mode | nominal |") == 1 and board.count("| shooting | friction |") == 1
+    assert board.count(" | sliding_mode | ") == 1  # one leaderboard row a controller
 
 
 def _free_port() -> int:
