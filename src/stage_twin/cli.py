@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -30,6 +31,7 @@ from .files import path_argument as _path
 from .geometry import Pose
 from .kinematics import MODEL_NAMES, SLIDING_LINES
 from .loop import MoveConfig
+from .mcs import cli as mcs_cli
 from .params import ParameterError
 from .plant.twin import ModelError
 from .study.experiments import TABLE2, ResultsWriter, experiment_names, profile_names
@@ -220,11 +222,13 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_max_time(mv)
     mv.add_argument("--json", action="store_true", help="print one JSON object")
     _add_recording(mv)
+    mcs_cli.add_plant_arg(mv)
 
     ex = sub.add_parser("experiment", help="one of the paper's experiments (Table II) on the twin")
     ex.add_argument("name", choices=experiment_names())
     _add_trial_args(ex)
     _add_workers(ex)
+    mcs_cli.add_plant_arg(ex)
 
     rp = sub.add_parser("reproduce", help="reproduce a table or figure of the paper (or all of them)")
     what = rp.add_subparsers(dest="what", required=True, parser_class=OneLineParser)
@@ -318,6 +322,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sp.add_argument("folder", type=_path, help="a sweep's --out folder")
 
     _add_tour_parser(sub)
+    mcs_cli.add_serve_parser(sub, _add_twin, seed_type=seed_int, path_type=_path)
 
     mm = sub.add_parser("mismatch", help="twin theta_dot vs the paper and physical models")
     mm.add_argument(
@@ -351,6 +356,8 @@ def _controller_options(args: argparse.Namespace) -> dict[str, Any]:
     from .study.experiments import twin_params
 
     options: dict[str, Any] = {"controller": args.controller}
+    if getattr(args, "plant", None):
+        options["plant"] = args.plant  # mcs://HOST:PORT
     if hasattr(args, "profile"):
         options["twin"] = twin_params(args.profile, _twin_overrides(args))
     if getattr(args, "line", None) is not None:
@@ -484,7 +491,7 @@ def _run_named(
                 max_time=args.max_time,
                 recorder_factory=recorders if recording else None,
                 progress=_trial_progress(writer),
-                workers=1 if recording else getattr(args, "workers", 1),
+                workers=1 if recording or "plant" in options else getattr(args, "workers", 1),
                 **options,
             )
     except KeyboardInterrupt:
@@ -907,6 +914,7 @@ def _add_tour_parser(sub: Any) -> None:
     to.add_argument("config", type=_path, metavar="CONFIG.toml", help="a tour (experiments/tour_tma.toml)")
     to.add_argument("--out", type=_path, default=None, help="results folder (default runs/<tour name>)")
     _add_recording(to)
+    mcs_cli.add_plant_arg(to)
 
 
 def _cmd_tour(args: argparse.Namespace) -> int:
@@ -914,6 +922,8 @@ def _cmd_tour(args: argparse.Namespace) -> int:
     from .study.tour import ROI, TOUR_FILES, format_tour, load_tour, run_tour, write_tour
 
     spec = load_tour(args.config)
+    if args.plant:  # mcs://HOST:PORT instead of the tour's own plant
+        spec = dataclasses.replace(spec, plant=args.plant)
     out = args.out or Path("runs") / spec.name
     check_recording_args(args, [(spec.name, None)])  # flags and folders before the first move
     check_output_dir(out, "--out", targets=TOUR_FILES.values())
@@ -960,6 +970,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "sweep": _cmd_sweep,
         "sweep-plot": _cmd_sweep_plot,
         "tour": _cmd_tour,
+        "serve-mcs": lambda a: mcs_cli.cmd_serve(a, UsageError),
     }
     try:
         return handlers[args.command](args)

@@ -71,7 +71,29 @@ end; a sensor left its range (ADC, lookup table, Table I); the estimate was
 invalid for ``fault_timeout``; the physics failed (MuJoCo warning, opened loop)."""
 
 PLANTS = ("twin", "kinematic")
-"""The plants ``MoveConfig.plant`` can name (``make_plant``)."""
+"""The plants ``MoveConfig.plant`` can name (``make_plant``); besides these, a
+URL ``SCHEME://...`` names a plant that a package registers under the entry
+point group ``PLANT_ENTRY_POINTS`` (``mcs://HOST:PORT``: ``stage_twin.mcs``)."""
+
+PLANT_ENTRY_POINTS = "stage_twin.plants"
+"""Entry point group of URL plants: name = the scheme, value = a factory with
+``make_plant``'s arguments (the core imports no adapter)."""
+
+
+def _url_plant(name: str) -> Callable[..., Plant] | None:
+    """The registered factory of a ``SCHEME://`` plant name (None: not a URL or not registered)."""
+    scheme, sep, _ = name.partition("://")
+    if not sep:
+        return None
+    from importlib.metadata import entry_points
+
+    found = [ep for ep in entry_points(group=PLANT_ENTRY_POINTS) if ep.name == scheme]
+    return found[0].load() if found else None
+
+
+def _plant_names() -> str:
+    return ", ".join(PLANTS) + " or a registered URL (mcs://HOST:PORT)"
+
 
 SAMPLE_FIELDS = (
     "t",
@@ -150,8 +172,8 @@ class MoveConfig:
             )
         if config is not None:
             config.validate()
-        if self.plant not in PLANTS:
-            raise ParameterError(f"plant = {self.plant!r} must be one of {', '.join(PLANTS)}")
+        if self.plant not in PLANTS and _url_plant(self.plant) is None:
+            raise ParameterError(f"plant = {self.plant!r} must be {_plant_names()}")
         for name, v in (
             ("target.x", self.target.x),
             ("target.y", self.target.y),
@@ -270,7 +292,10 @@ def make_plant(
         return Twin(params, seed=seed)
     if name == "kinematic":
         return KinematicPlant(model, params)
-    raise ParameterError(f"plant = {name!r} must be one of {', '.join(PLANTS)}")
+    factory = _url_plant(name)
+    if factory is not None:
+        return factory(name, model, params, seed)
+    raise ParameterError(f"plant = {name!r} must be {_plant_names()}")
 
 
 def _child(seed: np.random.SeedSequence | int, i: int) -> np.random.SeedSequence:
@@ -350,8 +375,18 @@ def run_move(config: MoveConfig, seed: int = 0, recorder: Recorder | None = None
     config = config.validate()
     wall0 = time.perf_counter()
     rig = _rig(config, seed)
-    start = _jittered_start(config, rig)
-    return _drive(config, seed, rig, recorder, wall0, start)
+    try:
+        start = _jittered_start(config, rig)
+        return _drive(config, seed, rig, recorder, wall0, start)
+    finally:
+        _close(rig.plant)
+
+
+def _close(plant: Plant) -> None:
+    """Let go of a plant that holds a connection (``close``, if it has one)."""
+    close = getattr(plant, "close", None)
+    if close is not None:
+        close()
 
 
 def run_sequence(
@@ -385,14 +420,17 @@ def run_sequence(
     rig = _rig(first, seed, make)
     start: Pose | None = _jittered_start(first, rig)
     results = []
-    for config in configs:
-        r = _drive(config, seed, rig, recorder, time.perf_counter(), start)
-        results.append(r)
-        if progress:
-            progress(r)
-        if r.outcome not in ("settled", "timeout"):
-            break
-        start = None
+    try:
+        for config in configs:
+            r = _drive(config, seed, rig, recorder, time.perf_counter(), start)
+            results.append(r)
+            if progress:
+                progress(r)
+            if r.outcome not in ("settled", "timeout"):
+                break
+            start = None
+    finally:
+        _close(rig.plant)
     return results
 
 
@@ -433,6 +471,8 @@ def _drive(
     (``Plant.set_pose``), or with None from the plant's present state."""
     params = config.twin
     plant, sensors, faults, observer = rig.plant, rig.sensors, rig.faults, rig.observer
+    sensing = getattr(plant, "read_sensors", None)
+    """A plant that reads its own sensors (a device: ``plant.base.SensingPlant``)."""
     context = Context(
         rig.model, params.geometry, params.servo.max_speed, params.control_period, sensors.fiber_range()
     )
@@ -466,7 +506,8 @@ def _drive(
         for tick in range(n_ticks + 1):  # samples at t0, t0 + T, ..., t0 + max_time
             truth = plant.truth()
             t = plant.sim_time
-            meas = apply_faults(faults, sensors.read(truth.tips, truth.y_qb), t)
+            raw = sensing(sensors) if sensing is not None else sensors.read(truth.tips, truth.y_qb)
+            meas = apply_faults(faults, raw, t)
             estimate = observer.estimate(meas)
             u = controller.update(estimate, t) if estimate.valid else hold
             status = controller.status

@@ -10,14 +10,17 @@ never reaches into a plant's internals.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..geometry import Pose, Tips
 from ..params import TwinParams
 
-__all__ = ["Plant", "SceneGeom", "SimulationError", "TruthSample"]
+if TYPE_CHECKING:
+    from ..sensing.sensors import Measurement, Sensors
+
+__all__ = ["Plant", "SceneGeom", "SensingPlant", "SimulationError", "TruthSample"]
 
 
 class SimulationError(RuntimeError):
@@ -85,3 +88,15 @@ class Plant(Protocol):
     def render_target(self) -> Any:
         """``(mujoco.MjModel, mujoco.MjData)`` for a camera, or None if nothing can be rendered."""
         ...
+
+
+class SensingPlant(Plant, Protocol):
+    """A plant whose sensors are read by a device (an MCS and a DAQ:
+    ``stage_twin.mcs.client``): the loop asks it for this tick's
+    ``Measurement`` instead of sampling ``Sensors`` on the ground truth, and
+    lets it go with ``close``. ``sensors`` is the loop's, for its conversion
+    (``Sensors.convert``: ADC counts to distance)."""
+
+    def read_sensors(self, sensors: Sensors) -> Measurement: ...
+
+    def close(self) -> None: ...

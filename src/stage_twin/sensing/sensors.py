@@ -123,6 +123,16 @@ class Sensors:
 
     def read(self, tips: Tips, y_qb: float) -> Measurement:
         """Sample the sensors for true tip positions and true y_Q^B [m]."""
+        return self.convert(*self.sample(tips, y_qb), y_qb)
+
+    def sample(self, tips: Tips, y_qb: float) -> tuple[float, float, np.ndarray, float]:
+        """What the hardware hands over for true tips and y_Q^B [m]: the two
+        encoder readings x_Q, y_P [m] (noise, then ``encoder_resolution``),
+        the ``fiber_oversampling`` ADC counts of this tick (float array of
+        whole numbers) and, when the ADC saturated, the offending voltage
+        [V] (else NaN). ``convert`` turns them into a ``Measurement``, so
+        that a device can sample here and a client convert elsewhere
+        (``stage_twin.mcs``) with the same numbers as ``read``."""
         p = self.params
         (e_x, e_y), v, (n_lo, n_hi) = self._next_noise()
         res = p.encoder_resolution
@@ -134,13 +144,29 @@ class Sensors:
         # the noise's plus v0, the same numbers as v.min() and v.max().
         lo, hi = n_lo + v0, n_hi + v0
         if not (lo >= -p.adc_range and hi < p.adc_range):
+            return x_q, y_p, v, hi if hi >= p.adc_range else lo
+        v /= self.lsb  # to ADC counts
+        np.rint(v, out=v)
+        return x_q, y_p, v, math.nan
+
+    def convert(
+        self, x_q: float, y_p: float, counts: np.ndarray, saturated: float, y_qb: float = math.nan
+    ) -> Measurement:
+        """The ``Measurement`` of one ``sample``: ADC counts to volts, their
+        mean through the lookup table to y_Q^B. Raises SensorRangeError when
+        the ADC saturated (``saturated`` is the voltage; ``y_qb`` the true
+        distance named in the message) or the mean is outside the table.
+        ``counts`` is turned into volts in place."""
+        p = self.params
+        if not math.isnan(saturated):
             raise SensorRangeError(
-                f"fiber-optic voltage {hi if hi >= p.adc_range else lo:.3f} V at y_Q^B = "
+                f"fiber-optic voltage {saturated:.3f} V at y_Q^B = "
                 f"{y_qb * 1e3:.3f} mm is outside the ADC range +-{p.adc_range} V"
             )
-        v /= self.lsb  # to ADC counts, rounded, and back to volts
-        np.rint(v, out=v)
-        v *= self.lsb
+        v = counts
+        v *= self.lsb  # back to volts, in place: the sum below depends on the buffer's
+        # alignment in its last bit (numpy's pairwise SIMD sum), and ``read`` keeps
+        # the buffer it always summed
         volts = float(np.add.reduce(v)) / v.size  # the mean of the quantised samples
         if not self._lut_v[0] <= volts <= self._lut_v[-1]:
             raise SensorRangeError(

@@ -166,15 +166,18 @@ def trial_config(spec: ExperimentSpec, **options: Any) -> MoveConfig:
     MoveConfig fields (e.g. ``controller``, ``controller_config``, ``twin``,
     ``max_time``; ``model`` and ``twin`` default to the spec's and nominal)."""
     twin = options.pop("twin", None) or TwinParams()
+    plant = options.pop("plant", None) or spec.plant  # a URL plant (mcs://) drives a twin elsewhere
     if spec.plant == "kinematic":
+        if plant != "kinematic":
+            raise ParameterError(f"{spec.name} runs on the kinematic plant, not on {plant}")
         twin = dataclasses.replace(twin, sensors=twin.sensors.ideal())
     if options.get("model") is None:
         options["model"] = spec.model
     return MoveConfig(
         target=spec.target,
-        plant=spec.plant,
+        plant=plant,
         twin=twin,
-        start_jitter=START_JITTER if spec.plant == "twin" else (0.0, 0.0),
+        start_jitter=START_JITTER if plant != "kinematic" else (0.0, 0.0),
         **options,
     )
 
@@ -315,7 +318,7 @@ def run_batches(batches: Sequence[Batch], workers: int = 1) -> list[list[MoveRes
 def run_trial(config: MoveConfig, seed: int, recorder: Any = None) -> MoveResult:
     """One trial: the move, and on the twin its microscope measurement (the I row)."""
     r = run_move(config, seed=seed, recorder=recorder)
-    if config.plant == "twin":
+    if config.plant != "kinematic" and np.all(np.isfinite(r.final_true)):  # the twin's, or a served twin's
         from ..sensing.microscope import measure_result  # rendering stack only when needed
 
         r.image = list(measure_result(r))
