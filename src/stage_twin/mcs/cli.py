@@ -125,7 +125,7 @@ def cmd_serve(args: argparse.Namespace, usage_error: type[Exception]) -> int:
     def terminate(signum: int, frame: Any) -> None:  # SIGTERM ends the server as Ctrl-C does
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, terminate)
+    previous = signal.signal(signal.SIGTERM, terminate)
     try:
         if args.save is not None:
             from .recording import ServerRecording
@@ -137,6 +137,7 @@ def cmd_serve(args: argparse.Namespace, usage_error: type[Exception]) -> int:
     except ParameterError:
         raise
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if recording is not None:
             with contextlib.suppress(Exception):
                 recording.close()

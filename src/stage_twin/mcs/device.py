@@ -81,7 +81,9 @@ EXTENSIONS = {
     "XTRUTH": "ground truth (SI, decimal): :XTRUTH<t>,<x>,<y>,<theta>,<x_Q>,<y_P>,<y_Q^B>,"
     "<x_P^B>,<loop residual>,<set-point 0>,<set-point 1>",
     "XRESET": "XRESET<x>,<y>,<theta>[,<entropy>[,<spawn key>...]]: the twin at rest at the pose "
-    "(SI), channels stopped; with a seed, the twin and sensors seeded as run_move seeds them",
+    "(SI), the channels as at power-up (stopped, no speed or acceleration control, not "
+    "referenced, no SP offset), sensors enabled; with a seed, the twin and sensors seeded "
+    "as run_move seeds them",
 }
 """Twin-only commands; answers with floats are in Python's repr (exact round trip)."""
 
@@ -131,7 +133,6 @@ class VirtualMCS:
 
     def __post_init__(self) -> None:
         self.params = self.params.validate()
-        self.sensor_mode = 1
         self.failure = ""
         """Why the twin stopped (a SimulationError): every later step refuses."""
         self._seeded: tuple[int, tuple[int, ...]] | None = None
@@ -179,13 +180,10 @@ class VirtualMCS:
                 self.twin = Twin(self.params, seed=plant_seed)
             self.sensors = Sensors(self.params.sensors, sensor_seed, self.params.geometry)
             self._seeded = seeded
-        old = getattr(self, "channels", None)
         self.twin.set_pose(pose)
         self.failure = ""
-        self.channels = [Channel() for _ in range(CHANNELS)]
-        for ch, prev in zip(self.channels, old or ()):  # settings and referencing survive a reset
-            ch.speed, ch.accel = prev.speed, prev.accel
-            ch.referenced, ch.offset = prev.referenced, prev.offset
+        self.channels = [Channel() for _ in range(CHANNELS)]  # as at power-up
+        self.sensor_mode = 1
         self._sample()
 
     def _sample(self) -> None:
