@@ -34,7 +34,11 @@ control tick):
   (fresh ``--out`` in a temporary folder), and the parallel efficiency
   serial / (2 x parallel); first the machine's own ceiling for it: the speed
   of each of two bare ``mj_step`` processes stepping at once over one alone;
-  for a sweep also what its cases allow (``schedule_bound``).
+  for a sweep also what its cases allow (``schedule_bound``);
+* mcs: the virtual SmarAct MCS (``benchmarks/mcs_latency.py``): p50 and p99 of
+  ``GP`` and ``MPA`` round trips on a realtime ``serve-mcs`` against the 10 ms
+  control period, a realtime move through ``--plant mcs://``, and Exp 1
+  through a lockstep server beside the same trials in this process.
 
 A benchmark prints numbers; it asserts nothing about speed. The machine may be
 shared: compare the ratios measured side by side in one run, and read the
@@ -79,10 +83,11 @@ from stage_twin.report.recording_args import DEFAULT_MICROSCOPE_HZ, recorder_fro
 from stage_twin.study.experiments import load_experiment, trial_config, trial_seeds
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import mcs_latency  # benchmarks/mcs_latency.py, beside this file
 import planner  # benchmarks/planner.py, beside this file
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("physics", "loop", "planner", "memory", "parallel")
+SECTIONS = ("physics", "loop", "planner", "memory", "parallel", "mcs")
 U = (1e-4, 5e-5)
 """The constant tip velocities of the bare cases [m/s] (0.1 and 0.05 mm/s)."""
 TARGET = Pose.from_user(100, 100, 10)
@@ -848,6 +853,47 @@ def _clean(v: Any) -> Any:
     return v
 
 
+def section_mcs(s: Settings, rep: Report) -> None:
+    """The virtual MCS (``benchmarks/mcs_latency.py``): GP and MPA round trips on a
+    realtime ``serve-mcs``, a realtime move through it, and Exp 1 through a
+    lockstep one beside the same trials in this process."""
+    quick = not s.whole_moves
+    lat = mcs_latency.latency(500 if quick else 2000)
+    for k in ("GP", "MPA"):
+        for p in ("p50", "p99"):
+            v = lat[k][f"{p}_ms"]
+            rep.add(
+                Figure("mcs", f"{k} round trip on localhost, {p}", v, "ms", v / 10.0, "control period 10 ms")
+            )
+    mv = mcs_latency.realtime_move(10.0 if quick else 30.0)
+    outcome = "converged" if mv["converged"] else f"NOT converged ({mv['reason']})"
+    err = math.hypot(*mv["error_true_um"])
+    rep.add(
+        Figure(
+            "mcs",
+            "realtime move through mcs:// to [-100, 100, 0]",
+            mv["move_wall_s"],
+            "s wall",
+            real_time=mv["sim_time_s"] / mv["move_wall_s"],
+            note=f"{outcome}, {mv['sim_time_s']:.2f} s simulated, true error {err:.3f} um",
+        )
+    )
+    eq = mcs_latency.equivalence(1 if quick else 5, 10.0 if quick else None)["trials"]
+    worst = max(r["true_diff_um"] for r in eq)
+    same = sum(r["outcome"][0] == r["outcome"][1] for r in eq)
+    identical = sum(r["bit_identical"] for r in eq)
+    rep.add(
+        Figure(
+            "mcs",
+            f"exp1 via mcs:// (lockstep) vs in-process, {len(eq)} trial(s): largest final true difference",
+            worst,
+            "um",
+            note=f"same outcome {same}/{len(eq)}; bit-identical {identical}/{len(eq)} "
+            "(MCS targets are whole nm: docs/hardware.md)",
+        )
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short cases; no Table II or sweep timings")
@@ -894,6 +940,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     rep.skipped.append("parallel (Table II and sweep timings): --quick")
                     continue
                 section_parallel(s, rep, tmp)
+            elif sec == "mcs":
+                section_mcs(s, rep)
             rep.durations[sec] = time.perf_counter() - t0
             print(f"  ({sec}: {rep.durations[sec]:.0f} s)", flush=True)
     if "parallel" in sections and s.parallel:
