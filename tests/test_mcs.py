@@ -494,3 +494,23 @@ def test_move_through_a_running_serve_mcs_converges():
     s = json.loads(r.stdout)
     assert s["converged"] and s["plant"] == f"mcs://127.0.0.1:{port}"
     assert math.hypot(s["error_true"][0], s["error_true"][1]) < 1.0  # um
+
+
+def test_a_server_that_goes_away_mid_move_ends_the_move_not_the_run():
+    """The connection closes at 0.5 s: the move stops as a simulation error naming
+    it, with the last pose the server told; nothing raises."""
+    device = VirtualMCS()
+    with ServerThread(device) as s:
+
+        def cut(d: VirtualMCS) -> None:
+            if d.time > 0.5:
+                for writer in list(s.server._writers):
+                    writer.close()
+
+        device.on_tick = cut
+        r = run_move(
+            MoveConfig(target=Pose.from_user(-100, 100, 0), max_time=3.0, plant=f"mcs://127.0.0.1:{s.port}")
+        )
+    assert r.outcome == "simulation_error" and "closed the connection" in r.reason, r.reason
+    assert 0.4 < r.sim_time < 0.7
+    assert np.all(np.isfinite(r.final_true))

@@ -168,6 +168,8 @@ class MCSPlant:
         self._set = [0.0, 0.0]
         """The set-points this client has commanded [m], before rounding."""
         self._truth: TruthSample | None = None
+        """This tick's ground truth (None once stepped)."""
+        self._last: TruthSample | None = None
         self._readings: tuple[int, int, list[str]] | None = None
         self._time = 0.0
         self._next_tick = time.monotonic()
@@ -234,7 +236,7 @@ class MCSPlant:
         if len(v) != 11:
             raise MCSError(f"XTRUTH answered {len(v)} values, not 11")
         self._time = v[0]
-        self._truth = TruthSample(
+        self._truth = self._last = TruthSample(
             pose=Pose(v[1], v[2], v[3]),
             tips=Tips(v[4], v[5]),
             y_qb=v[6],
@@ -271,9 +273,9 @@ class MCSPlant:
         try:
             return self.truth().pose
         except MCSError:
-            if self._truth is None:
+            if self._last is None:
                 raise
-            return self._truth.pose  # the connection is gone: the last pose it told
+            return self._last.pose  # the connection is gone: the last pose it told
 
     def scene(self) -> list[SceneGeom]:
         return []
