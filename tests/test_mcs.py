@@ -431,12 +431,14 @@ def _serve(*flags: str) -> tuple[subprocess.Popen, int]:
     return proc, int(m.group(1))
 
 
-def test_ctrl_c_ends_the_server_in_one_line_with_a_client_connected(tmp_path):
+def test_ctrl_c_ends_the_server_in_one_line_with_a_client_connected_and_a_long_step(tmp_path):
     rec = tmp_path / "server.rrd"
     proc, port = _serve("--clock", "lockstep", "--save", str(rec))
     try:
         c = Client(port)
         assert c.q("SCLS0,1000000", "MPA0,5000,60000", "XSTEP20")[:2] == [":E0,0", ":E0,0"]
+        c.sock.sendall(b":XSTEP360000\n")  # an hour of physics: Ctrl-C must not wait for it
+        time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
@@ -447,7 +449,13 @@ def test_ctrl_c_ends_the_server_in_one_line_with_a_client_connected(tmp_path):
     assert lines[-1] == "stage-twin: interrupted"
     assert [line for line in lines if "connected" not in line] == ["stage-twin: interrupted"]
     assert "Traceback" not in err + out
-    assert rec.stat().st_size > 1000  # the recording was written
+    from test_recording import read_rrd
+
+    temporal, _static, _ = read_rrd(rec)  # the recording has every period and the commands
+    times = temporal["/tips/true_um"]["sim_time"]
+    assert len(times) > 20 and times[19] == pytest.approx(0.2) and np.all(np.diff(times) > 0)
+    logged = " ".join(map(str, temporal["/commands"]["TextLog:text"]))
+    assert ":MPA0,5000,60000 -> :E0,0" in logged and "GS0" not in logged
 
 
 @pytest.mark.parametrize(

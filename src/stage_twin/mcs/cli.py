@@ -10,6 +10,7 @@ import argparse
 import asyncio
 import contextlib
 import signal
+import sys
 from typing import Any
 
 __all__ = ["DEFAULT_PORT", "add_plant_arg", "add_serve_parser", "cmd_serve", "plant_url"]
@@ -107,7 +108,15 @@ def cmd_serve(args: argparse.Namespace, usage_error: type[Exception]) -> int:
     device = VirtualMCS(params, seed=args.seed, lockstep=args.clock == "lockstep")
     server = MCSServer(device, args.bind, args.port, args.clock)
 
+    def quiet(loop: Any, context: dict[str, Any]) -> None:
+        """asyncio's handler of errors no task took: Ctrl-C is the command's one
+        line; anything else one line too, never a traceback."""
+        exc = context.get("exception")
+        if not isinstance(exc, KeyboardInterrupt):
+            print(f"stage-twin serve-mcs: {context.get('message', '')}: {exc!r}", file=sys.stderr, flush=True)
+
     async def run() -> None:
+        asyncio.get_running_loop().set_exception_handler(quiet)
         try:
             await server.start()
         except OSError as exc:
@@ -126,6 +135,12 @@ def cmd_serve(args: argparse.Namespace, usage_error: type[Exception]) -> int:
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, terminate)
+    # Ctrl-C raises at once, also inside a long XSTEP: asyncio.run would otherwise
+    # turn it into a cancellation that waits for the event loop (a SIGINT that
+    # this process was started ignoring stays ignored, as for every command).
+    interrupt = signal.getsignal(signal.SIGINT)
+    if interrupt is signal.default_int_handler:
+        signal.signal(signal.SIGINT, terminate)
     try:
         if args.save is not None:
             from .recording import ServerRecording
@@ -138,6 +153,7 @@ def cmd_serve(args: argparse.Namespace, usage_error: type[Exception]) -> int:
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, interrupt)
         if recording is not None:
             with contextlib.suppress(Exception):
                 recording.close()

@@ -4,7 +4,8 @@ The loop drives it as it drives the twin, and the controller does not know
 the difference. Each control tick:
 
 * ``truth`` sends ``XTRUTH``, ``GP0``, ``GP1`` and ``XF`` in one write and
-  reads their four answers (one round trip); ``read_sensors`` turns the two
+  reads their four answers (in lockstep they come with the step before:
+  one round trip a tick); ``read_sensors`` turns the two
   positions [nm] and the fiber's ADC counts into the loop's ``Measurement``
   with the loop's own ``Sensors`` (its lookup table), as the paper's C++
   program did with the MCS and the DAQ;
@@ -43,6 +44,10 @@ CONNECT_TIMEOUT = 10.0
 BUSY_WAIT = 5.0
 """How long to wait for a server that refuses: it serves one client at a
 time, and a previous connection of this process may still be closing [s]."""
+
+
+READINGS = ("XTRUTH", "GP0", "GP1", "XF")
+"""What the client asks each tick: ground truth, the two positions, the fiber's counts."""
 
 
 class MCSError(SimulationError):
@@ -210,16 +215,18 @@ class MCSPlant:
             self._set[i] += float(u[i]) * period
             targets.append(min(max(round(self._set[i] / NM), lo), hi))
         commands = [f"MPA{i},{targets[i]},0" for i in range(2)]
-        if self.lockstep:
-            *acks, stepped = self.conn.query(*commands, "XSTEP")
+        self._truth, self._readings = None, None
+        if self.lockstep:  # the step and the next tick's readings in one round trip
+            a0, a1, stepped, *readings = self.conn.query(*commands, "XSTEP", *READINGS)
         else:
-            acks, stepped = self.conn.query(*commands), ""
-        for a in acks:
+            (a0, a1), stepped, readings = self.conn.query(*commands), "", []
+        for a in (a0, a1):
             _ack(a, "MPA")
         if self.lockstep:
             if stepped.startswith("XERR"):
                 raise SimulationError(stepped[4:])
             _values(stepped, "XT")
+            self._refresh(readings)
         else:
             self._next_tick += period
             delay = self._next_tick - time.monotonic()
@@ -227,11 +234,11 @@ class MCSPlant:
                 time.sleep(delay)
             elif delay < -1.0:  # fell behind by a second: start the clock again
                 self._next_tick = time.monotonic()
-        self._truth, self._readings = None, None
 
-    def _refresh(self) -> None:
-        """Ground truth and this tick's readings in one round trip."""
-        t, p0, p1, f = self.conn.query("XTRUTH", "GP0", "GP1", "XF")
+    def _refresh(self, answers: list[str] | None = None) -> None:
+        """Ground truth and this tick's readings (``READINGS``), in one round
+        trip, or from their ``answers`` already read."""
+        t, p0, p1, f = answers or self.conn.query(*READINGS)
         v = [float(x) for x in _values(t, "XTRUTH")]
         if len(v) != 11:
             raise MCSError(f"XTRUTH answered {len(v)} values, not 11")

@@ -31,6 +31,7 @@ class ServerRecording:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.stream = rr.RecordingStream("stage-twin serve-mcs")
+        self.stream.set_log_time_enabled(False)  # the twin's clock only: a file is a function of the run
         self.stream.save(str(self.path))
         self._t = 0.0
 
