@@ -337,10 +337,12 @@ def test_fuzz_random_lines_keep_the_server_answering(realtime_server, lines):
 @pytest.fixture(scope="module")
 def realtime_server():
     """A realtime device (XSTEP refused: the fuzz cannot ask for an hour of physics)."""
-    with ServerThread(VirtualMCS(), clock="realtime") as s:
+    lines: list[str] = []
+    with ServerThread(VirtualMCS(), clock="realtime", log=lines.append) as s:
         c = Client(s.port)
         yield c
         c.close()
+    assert not [line for line in lines if "internal error" in line], lines  # every command was handled
 
 
 # -- the mcs:// plant ----------------------------------------------------------------------
@@ -522,3 +524,26 @@ def test_a_server_that_goes_away_mid_move_ends_the_move_not_the_run():
     assert r.outcome == "simulation_error" and "closed the connection" in r.reason, r.reason
     assert 0.4 < r.sim_time < 0.7
     assert np.all(np.isfinite(r.final_true))
+
+
+def test_experiment_and_move_commands_run_through_mcs(server, tmp_path, capsys):
+    """``experiment --plant mcs://`` writes its rows (one trial at a time), and
+    the rows name the plant; ``move --plant`` prints its JSON."""
+    import csv
+    import json
+
+    from stage_twin.cli import main
+
+    url = f"mcs://127.0.0.1:{server.port}"
+    code = main(
+        ["experiment", "exp1", "--trials", "2", "--max-time", "1.5", "--plant", url, "--out", str(tmp_path)]
+    )
+    assert code == 1  # 1.5 s is too short to settle
+    with open(tmp_path / "exp1" / "trials.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and all(r["outcome"] == "timeout" for r in rows)
+    assert json.loads((tmp_path / "exp1" / "summary.json").read_text())["config"]["plant"] == url
+    capsys.readouterr()
+    assert main(["move", "--target", "-100", "100", "0", "--max-time", "1.5", "--plant", url, "--json"]) == 1
+    s = json.loads(capsys.readouterr().out)
+    assert s["plant"] == url and s["outcome"] == "timeout"

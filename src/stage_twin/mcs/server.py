@@ -174,8 +174,16 @@ class ServerThread:
     """An ``MCSServer`` on an event loop in a thread of this process (tests,
     benchmarks, scripts): ``with ServerThread(device) as s: ... s.port``."""
 
-    def __init__(self, device: VirtualMCS, clock: str = "lockstep", bind: str = "127.0.0.1", port: int = 0):
-        self.server = MCSServer(device, bind, port, clock, log=lambda text: None)
+    def __init__(
+        self,
+        device: VirtualMCS,
+        clock: str = "lockstep",
+        bind: str = "127.0.0.1",
+        port: int = 0,
+        log: Callable[[str], None] | None = None,
+    ):
+        """``log``: where the server's lines go (default: nowhere)."""
+        self.server = MCSServer(device, bind, port, clock, log=log or (lambda text: None))
         self._loop = asyncio.new_event_loop()
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mcs-server", daemon=True)
