@@ -547,3 +547,19 @@ def test_experiment_and_move_commands_run_through_mcs(server, tmp_path, capsys):
     assert main(["move", "--target", "-100", "100", "0", "--max-time", "1.5", "--plant", url, "--json"]) == 1
     s = json.loads(capsys.readouterr().out)
     assert s["plant"] == url and s["outcome"] == "timeout"
+
+
+def test_the_demo_client_passes_against_a_realtime_server():
+    """scripts/mcs_demo_client.py, a plain MCS client (standard library only)."""
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "mcs_demo_client.py"
+    with ServerThread(VirtualMCS(), clock="realtime") as s:
+        r = subprocess.run(
+            [sys.executable, str(script), "127.0.0.1", str(s.port)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "channels: 2" in r.stdout and "all checks held" in r.stdout

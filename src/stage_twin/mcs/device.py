@@ -329,12 +329,11 @@ class VirtualMCS:
         return self._move(ch, pos + self.channels[ch].offset, self._hold(ms, ch))
 
     def _mpr(self, c: P.Command) -> bytes:
-        """Relative to the target of a move under way, else to the present reading."""
+        """Relative to the present reading (the MCS accumulates relative moves
+        only with SARP, which this device does not have)."""
         ch, diff, ms = self._ch(c, 3)
         hold = self._hold(ms, ch)
-        k = self.channels[ch]
-        base = k.target if k.target is not None else self._reading(ch)
-        return self._move(ch, round(base / NM) + diff, hold)
+        return self._move(ch, round(self._reading(ch) / NM) + diff, hold)
 
     def _stop(self, c: P.Command) -> bytes:
         """``S<ch>`` stops one channel; ``S`` alone stops all (set-points stay)."""
