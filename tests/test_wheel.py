@@ -39,8 +39,12 @@ def test_the_wheel_holds_one_top_level_package_with_its_data(wheel):
         "stage_twin/experiments/exp1.toml",
         "stage_twin/controllers/registry.py",
         "stage_twin/py.typed",
+        "stage_twin/mcs/server.py",
     ):
         assert data in names, data
+    (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
+    text = zipfile.ZipFile(wheel).read(entry_points).decode()
+    assert "[stage_twin.plants]" in text and "mcs = stage_twin.mcs.client:plant_from_url" in text
 
 
 def test_the_installed_wheel_runs_from_any_directory(wheel, tmp_path):
