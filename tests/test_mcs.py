@@ -563,3 +563,21 @@ def test_the_demo_client_passes_against_a_realtime_server():
         )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "channels: 2" in r.stdout and "all checks held" in r.stdout
+
+
+@pytest.mark.slow
+def test_a_tour_through_mcs_visits_its_cores(server, tmp_path, capsys):
+    """``tour --plant mcs://``: both cores settle on the served twin; no images
+    (the microscope renders the in-process twin only)."""
+    from stage_twin.cli import main
+
+    toml = tmp_path / "two.toml"
+    toml.write_text(
+        'name = "two"\ntitle = "two cores"\nrows = 1\ncols = 2\npitch_um = 800.0\n'
+        'angles_deg = [[0.0, 1.0]]\norder = "given"\ncontroller = "shooting"\nplant = "twin"\n'
+        "start = [0.0, 0.0, 0.0]\nmax_time = 60.0\nseed = 0\n"
+    )
+    url = f"mcs://127.0.0.1:{server.port}"
+    assert main(["tour", str(toml), "--plant", url, "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert f"plant {url}" in out and "2/2 cores settled" in out
