@@ -39,7 +39,8 @@ import numpy as np
 
 @contextmanager
 def served(clock: str) -> Iterator[int]:
-    """A ``serve-mcs`` process on a free port; yields the port; Ctrl-C ends it."""
+    """A ``serve-mcs`` process on a free port; yields the port; SIGTERM ends it
+    (as Ctrl-C would; a SIGINT this script was started ignoring it would ignore too)."""
     cmd = [sys.executable, "-m", "stage_twin", "serve-mcs", "--port", "0", "--clock", clock]
     proc = subprocess.Popen(
         cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
@@ -51,7 +52,7 @@ def served(clock: str) -> Iterator[int]:
             raise RuntimeError("serve-mcs did not start")
         yield int(m.group(1))
     finally:
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGTERM)
         try:
             proc.wait(30)
         except subprocess.TimeoutExpired:
