@@ -1,0 +1,31 @@
+"""The optional extras stay optional: the core imports none of their packages."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+EXTRAS = ("gymnasium", "pymmcore_plus", "useq")
+"""The packages of the [gym] and [mm] extras."""
+
+CORE = (
+    "stage_twin",
+    "stage_twin.cli",
+    "stage_twin.loop",
+    "stage_twin.study.experiments",
+    "stage_twin.study.tour",
+    "stage_twin.sensing.microscope",
+    "stage_twin.report.recorder",
+)
+
+
+def test_the_core_imports_no_extra():
+    code = (
+        "import importlib, sys\n"
+        f"for m in {CORE!r}: importlib.import_module(m)\n"
+        f"print(sorted(m for m in sys.modules if m.split('.')[0] in {EXTRAS!r}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip() == "[]", out.stdout
