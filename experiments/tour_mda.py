@@ -44,9 +44,11 @@ def main(argv: list[str]) -> int:
 
     def frame(img, event, meta) -> None:
         position = next(p for p in sequence.stage_positions if p.name == event.pos_name)
-        target = [position.x, position.y, position.properties[0][2]]
+        angle = float((position.properties or [])[0][2])
+        target = [float(position.x or 0.0), float(position.y or 0.0), angle]
         true = devices.true_pose().to_user()
         result = devices.stage.result
+        assert result is not None  # a frame comes after its position's move
         rows.append(
             (
                 event.pos_name,
