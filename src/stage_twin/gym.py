@@ -73,7 +73,6 @@ from .controllers.base import Context, Controller
 from .geometry import Pose, check_reachable
 from .loop import EXTERNAL, MoveConfig, MoveResult, Tick, _jittered_start, _rig, ticks
 from .params import ParameterError, TwinParams, parse_value
-from .sensing.observer import Estimate
 from .units import PER_M_MM
 
 __all__ = ["ENV_IDS", "ControllerPolicy", "StageTwinEnv", "register"]
@@ -167,6 +166,8 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._steps: Generator[Tick, np.ndarray, MoveResult] | None = None
         self._rig: Any = None
         self._obs = np.zeros(6, np.float32)
+        self.tick: Tick | None = None
+        """The loop's latest tick: (t [s], the observer's Estimate, the plant's truth, last)."""
         self._last = (0.0, 0.0, 0.0)
         self.result: MoveResult | None = None
         """The loop's result of the episode once it has ended (outcome, samples)."""
@@ -244,6 +245,7 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     def _observe(self, tick: Tick) -> tuple[np.ndarray, dict[str, Any], float]:
         """Observation, info and the weighted error (the reward without bonus) of a tick."""
         t, estimate, truth, _ = tick
+        self.tick = tick
         if estimate.valid:
             p = estimate.pose
             self._last = (p.x, p.y, p.theta)
@@ -372,17 +374,20 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
 class ControllerPolicy:
     """A registered controller as a policy of ``StageTwinEnv``: ``action =
-    policy(obs, info)`` after each ``reset`` and ``step``. It reads the
-    estimate and the clock from ``info`` (SI, as the loop hands them to the
-    controller), holds the tips on an invalid estimate, and returns its tip
-    velocities over the speed limit. Reset itself with the env's target on
-    ``reset`` (``policy.reset(env)``)."""
+    policy(obs, info)`` after each ``reset`` and ``step``. It gives the
+    controller what the loop gives it, the observer's estimate and the clock
+    of the env's latest tick (``StageTwinEnv.tick``; the same as
+    ``info["estimate"]`` and ``info["t"]`` in SI, not the float32
+    observation), holds the tips on an invalid estimate, and returns its tip
+    velocities over the speed limit. Reset it with the env's target after
+    each ``env.reset`` (``policy.reset(env)``)."""
 
     def __init__(self, name: str, config: Any = None):
         registry.entry(name)  # an unknown name: ParameterError naming the known ones
         self.name, self.controller_config = name, config
         self._controller: Controller | None = None
         self._speed = 1.0
+        self._env: StageTwinEnv | None = None
 
     def reset(self, env: gymnasium.Env) -> None:
         """Build the controller for the episode ``env`` (any wrapper of a StageTwinEnv) has begun."""
@@ -394,15 +399,16 @@ class ControllerPolicy:
         self._controller = registry.build(self.name, self.controller_config, context)
         self._controller.reset(config.target)
         self._speed = params.servo.max_speed
+        self._env = base
 
     def __call__(self, obs: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
-        if self._controller is None:
+        tick = self._env.tick if self._env is not None else None
+        if self._controller is None or tick is None:
             raise RuntimeError("ControllerPolicy: call reset(env) after env.reset()")
-        if not info["valid"]:
+        t, estimate, _, _ = tick
+        if not estimate.valid:
             return np.zeros(2)
-        estimate = Estimate(Pose(*info["estimate"]), info["alpha"])
-        u = self._controller.update(estimate, info["t"])
-        return np.asarray(u, float) / self._speed
+        return np.divide(self._controller.update(estimate, t), self._speed)
 
 
 def register() -> None:

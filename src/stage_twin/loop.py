@@ -609,6 +609,8 @@ def ticks(
                 break
             if tick < n_ticks:  # the last sample ends the move: nothing is stepped after it
                 plant.step(u)
+    except GeneratorExit:  # closed before its end (``close``): no result; names checked first, so a
+        raise  # generator finalised at interpreter exit does not meet the module's cleared globals
     except SimulationError as exc:
         reason, outcome = f"stopped: {exc}", "simulation_error"
     except (SensorRangeError, ValueError) as exc:  # ValueError: Table I has no pose for the readings
