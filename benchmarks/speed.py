@@ -41,8 +41,8 @@ control tick):
   policy (``ControllerPolicy``), from ``reset`` to the episode's end, per CPU
   second of the process (robust to a shared machine's load), against
   the closed loop's ticks per second of ``run_move`` on the same twin, target,
-  seed and controller, interleaved runs, medians, and their ratio (the
-  target: >= 0.9); also the env alone, replaying the loop's own tip
+  seed and controller, best of 5 interleaved runs (and the medians), and
+  their ratio (the target: >= 0.9); also the env alone, replaying the loop's own tip
   velocities (no controller in the step);
 * mda (extra ``[mm]``): an MDA of stage positions through pymmcore-plus's
   ``UniMMCore`` on the twin's devices (``stage_twin.mm``): wall time per
@@ -557,7 +557,8 @@ def section_gym(s: Settings, rep: Report) -> None:
     seconds = s.loop_seconds
     print(
         f"\n== gym: environment steps/s vs the closed loop's ticks/s, Exp 2's target, {seconds:g} s "
-        f"simulated per episode (or until it ends), seed 0, {s.loop_repeats + 1} interleaved runs, median; "
+        f"simulated per episode (or until it ends), seed 0, best of {2 * s.loop_repeats + 1} interleaved "
+        "runs (and their median); "
         "both per CPU second of this process (a shared machine's load moves wall times by tens of %), "
         "from building the plant (run_move / reset) to the end; env through gymnasium.make's wrappers"
     )
@@ -573,7 +574,7 @@ def section_gym(s: Settings, rep: Report) -> None:
             run_move(dataclasses.replace(config, max_time=1.5), 0)  # warm-up (lazy imports, first calls)
             env_episode(env, policy, 0, target)
             loop_rates, env_rates, replay_rates = [], [], []
-            for _ in range(s.loop_repeats + 1):
+            for _ in range(2 * s.loop_repeats + 1):
                 t0 = time.process_time()
                 r = run_move(config, 0)
                 loop_rates.append(len(r.samples["t"]) / (time.process_time() - t0))
@@ -583,10 +584,19 @@ def section_gym(s: Settings, rep: Report) -> None:
                 actions = np.stack([r.samples["u1"], r.samples["u2"]], axis=1)[:-1] / speed
                 n, wall = env_episode(env, None, 0, target, actions)
                 replay_rates.append((n + 1) / wall)
-            loop, stepped, replay = (statistics.median(v) for v in (loop_rates, env_rates, replay_rates))
+            # best of the runs: on a shared host the least disturbed run is nearest the code's own cost
+            loop, stepped, replay = (max(v) for v in (loop_rates, env_rates, replay_rates))
+            med = [statistics.median(v) for v in (loop_rates, env_rates, replay_rates)]
             dt = config.twin.control_period
             rep.add(
-                Figure("gym", f"{plant}: run_move, {controller}", loop, "ticks/CPU s", real_time=loop * dt)
+                Figure(
+                    "gym",
+                    f"{plant}: run_move, {controller}",
+                    loop,
+                    "ticks/CPU s",
+                    real_time=loop * dt,
+                    note=f"median {fmt(med[0])}",
+                )
             )
             rep.add(
                 Figure(
@@ -597,6 +607,7 @@ def section_gym(s: Settings, rep: Report) -> None:
                     ratio=stepped / loop,
                     ratio_to="the loop's ticks/s",
                     real_time=stepped * dt,
+                    note=f"median {fmt(med[1])} ({med[1] / med[0]:.3g} x)",
                 )
             )
             rep.add(
@@ -608,6 +619,7 @@ def section_gym(s: Settings, rep: Report) -> None:
                     ratio=replay / loop,
                     ratio_to="the loop's ticks/s",
                     real_time=replay * dt,
+                    note=f"median {fmt(med[2])} ({med[2] / med[0]:.3g} x)",
                 )
             )
         env.close()

@@ -119,7 +119,7 @@ def _overrides(value: Any) -> dict[str, Any]:
 class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     """The closed loop with the agent as its controller (module doc)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}  # noqa: RUF012 (gymnasium.Env's)
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}  # noqa: RUF012 (one frame a 10 ms step)
 
     def __init__(
         self,
@@ -324,7 +324,7 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         target = plant.render_target() if plant is not None else None
         if target is not None:
             return target
-        if self._display is None:
+        if self._display is None or self._display.params != self.config.twin:
             from .plant.twin import Twin
 
             self._display = Twin(self.config.twin)
