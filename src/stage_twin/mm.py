@@ -141,7 +141,7 @@ class TwinStage:
         """An angle [rad] the next (x, y) move takes on (``TwinEngine``), or None."""
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._error: str | None = None  # a failed move, raised once by ``check``
+        self._error: str | None = None  # a failed move, raised once by ``busy``
         self.stopped: str | None = None
         """Why the stage stopped where it cannot move on (home it), or None."""
         self._display: Any = None
@@ -211,7 +211,7 @@ class TwinStage:
         except StopIteration as stop:
             result = stop.value
         except Exception as exc:  # a device thread must not die silently
-            self._error = f"move to {config.target.to_user()} failed: {type(exc).__name__}: {exc}"
+            self._error = f"move to {_user(config.target)} failed: {type(exc).__name__}: {exc}"
             self.stopped = str(exc)
             return
         if result is None:  # stopped (``stop``): the tips hold where they are; not an error
