@@ -48,12 +48,6 @@ def idle(monkeypatch):
         monkeypatch.setattr(module, name, rel._no_work)
 
 
-def _limit_memory(megabytes: int) -> None:
-    """Address-space cap for this test process (a runaway allocation fails fast)."""
-    _, hard = resource.getrlimit(resource.RLIMIT_AS)
-    resource.setrlimit(resource.RLIMIT_AS, (megabytes * 2**20, hard))
-
-
 # -- caps on cases and trials ---------------------------------------------------------------
 
 
@@ -194,14 +188,19 @@ def _tma(path: Path, rows: int, cols: int, plant: str = "twin", extra: str = "")
 def test_a_ten_by_ten_tma_plans_within_memory_and_beats_the_given_order(tmp_path):
     """100 cores (Held-Karp would need 2^100 states): PyVRP's order visits each core
     once, is the same on a second run, and predicts far less time than row by row."""
+    import dataclasses
+    import tracemalloc
+
     spec = tour.load_tour(_tma(tmp_path / "t.toml", 10, 10))
-    _limit_memory(4096)  # the 6 x 6 slide asked for 18 TiB
+    tracemalloc.start()  # the 6 x 6 slide asked for 18 TiB, the 5 x 5 one for 6.25 GiB
     try:
         order, total = tour.tour_order(spec)
-        again, total_again = tour.tour_order(spec)
-        _, given = tour.tour_order(spec.__class__(**{**spec.__dict__, "order": "given"}))
+        peak = tracemalloc.get_traced_memory()[1]
     finally:
-        resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+        tracemalloc.stop()
+    assert peak < 200 * 2**20
+    again, total_again = tour.tour_order(spec)
+    _, given = tour.tour_order(dataclasses.replace(spec, order="given"))
     names = [c.name for c in order]
     assert sorted(names) == sorted(c.name for c in spec.cores()) and len(set(names)) == 100
     assert names == [c.name for c in again] and total == total_again
@@ -437,3 +436,209 @@ def test_negative_numbers_in_scientific_notation_are_values(argv, flag, expected
 def test_a_negative_infinity_is_refused_as_a_value_not_taken_for_a_flag(value, needle, capsys):
     rc, _, err = run(["move", "--target", value, "0", "0"], capsys)
     assert_refused(rc, err, needle)
+
+
+# -- checks that came late, or not at all ---------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "body, needle",
+    [
+        ("samples = 4\n[random]\n'sensors.adc_bits' = [8, 16]", "a whole-number parameter cannot be drawn"),
+        ("targets = [[true, 0, 0]]", "each target must be [x_um, y_um, theta_deg]"),
+        ("samples = 2\n[random]\n'friction.stage_base_mu' = [false, true]", "must be [low, high]"),
+    ],
+)
+def test_a_sweep_file_is_refused_before_its_header(body, needle, box, idle, capsys):
+    path = box.root / "s.toml"
+    path.write_text(f'name = "s"\nexperiments = ["exp1"]\n{body}\n')
+    out_dir = box.root / "o"
+    rc, out, err = run(["sweep", str(path), "--out", str(out_dir)], capsys)
+    assert_refused(rc, err, needle)
+    assert out == "" and not (out_dir / "sweep.json").exists()  # nothing blocks the corrected file
+
+
+@pytest.mark.parametrize("value", ["16.0", "1e1"])
+@pytest.mark.parametrize("command", ["move", "sweep"])
+def test_a_float_for_a_whole_number_parameter_is_refused(command, value, box, idle, capsys):
+    head = ["move", "--target", "10", "10", "0"] if command == "move" else ["sweep", "exp1", "--out", "o"]
+    rc, _, err = run([*head, "--param", f"sensors.adc_bits={value}"], capsys)
+    assert_refused(rc, err, f"sensors.adc_bits = {value} must be a whole number")
+
+
+def test_visit_of_no_core_is_refused(tmp_path):
+    with pytest.raises(ParameterError, match=r"visit = \[\] names no core"):
+        tour.load_tour(_tma(tmp_path / "t.toml", 2, 2, extra="visit = []"))
+
+
+def test_a_tour_name_with_a_newline_is_refused(tmp_path):
+    path = _tma(tmp_path / "t.toml", 2, 2)
+    path.write_text(path.read_text().replace('name = "tma"', 'name = "two\\nlines"'))
+    with pytest.raises(ParameterError, match="control character"):
+        tour.load_tour(path)
+
+
+def test_workers_with_the_serial_executor_is_refused(box, idle, capsys):
+    argv = ["sweep", "exp1", "--param", "servo.kp=1e5", "--executor", "serial", "--workers", "4"]
+    rc, out, err = run([*argv, "--out", str(box.root / "o")], capsys)
+    assert_refused(rc, err, "--workers goes with --executor process or dask")
+    assert out == ""
+
+
+@pytest.mark.parametrize("flag", ["--target", "--start"])
+def test_an_option_given_twice_is_refused(flag, capsys):
+    argv = ["move", "--target", "10", "10", "0", flag, "20", "20", "0"]
+    if flag == "--start":
+        argv += ["--start", "0", "0", "0"]
+    rc, _, err = run(argv, capsys)
+    assert_refused(rc, err, f"{flag} is given twice")
+
+
+@pytest.mark.parametrize("name", ["summary.json", "trials.csv", "cores.csv"])
+def test_a_sweep_into_another_commands_results_is_refused(name, box, idle, capsys):
+    out_dir = box.root / "exp1"
+    out_dir.mkdir()
+    (out_dir / name).write_text("{}")
+    rc, out, err = run(["sweep", "exp1", "--param", "servo.kp=1e5", "--out", str(out_dir)], capsys)
+    assert_refused(rc, err, "holds the results of another command", name)
+    assert out == "" and not (out_dir / "sweep.json").exists()
+
+
+def test_a_busy_sweep_folder_is_refused_before_the_header(box, idle, capsys):
+    out_dir = box.root / "o"
+    out_dir.mkdir()
+    (out_dir / ".lock").write_text(str(os.getpid()))  # a live process holds it
+    rc, out, err = run(["sweep", "exp1", "--param", "servo.kp=1e5", "--out", str(out_dir)], capsys)
+    assert_refused(rc, err, "is in use by sweep process")
+    assert out == ""
+
+
+def test_sweep_plot_refuses_an_altered_fingerprint(tmp_path, capsys):
+    import dataclasses
+    import json
+
+    from stage_twin.files import jsonable
+
+    spec = sweep.spec_from_grid("exp1", {"friction.stage_base_mu": [0.05, 0.15]}, trials=1, max_time=2.0)
+    meta = {"fingerprint": spec.fingerprint(), "cases": 2, "spec": jsonable(dataclasses.asdict(spec))}
+    assert sweep.spec_digest(meta["spec"]) == spec.fingerprint()
+    meta["spec"]["grid"][0][1] = [0.05, 0.5]  # a value changed by hand
+    (tmp_path / "sweep.json").write_text(json.dumps(meta))
+    rc, _, err = run(["sweep-plot", str(tmp_path)], capsys)
+    assert_refused(rc, err, "fingerprint does not match its spec")
+
+
+# -- a recording cut short ------------------------------------------------------------------
+
+
+def test_a_recording_cut_short_says_so_in_one_line_with_exit_2(tmp_path):
+    """A file-size limit of 200 kB stands in for a full disk: Rerun cannot write the
+    .rrd to its end (no footer); the move's result is printed, then one line of
+    stage-twin's names the file, and the exit code is 2, not the convergence code."""
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    argv = ["move", "--target", "-20", "20", "0", "--max-time", "1.5", "--save", "m.rrd"]
+    r = subprocess.run(
+        [sys.executable, "-m", "stage_twin", *argv],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+        preexec_fn=small_files,
+    )
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and "target" in r.stdout
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("stage-twin: error: recording m.rrd is incomplete"), r.stderr
+    from stage_twin.report.recorder import rrd_complete
+
+    assert not rrd_complete(tmp_path / "m.rrd")
+
+
+def test_a_complete_recording_has_its_footer(tmp_path):
+    from stage_twin.geometry import Pose
+    from stage_twin.loop import MoveConfig, run_move
+    from stage_twin.report.recorder import RerunRecorder, rrd_complete
+
+    path = tmp_path / "ok.rrd"
+    config = MoveConfig(target=Pose.from_user(-20, 20, 0), plant="kinematic", max_time=1.5)
+    with RerunRecorder(path, microscope_every=0) as rec:
+        run_move(config, recorder=rec)
+    assert rrd_complete(path)
+    path.write_bytes(path.read_bytes()[:-40])  # cut: the footer is gone
+    assert not rrd_complete(path)
+
+
+# -- smaller things -------------------------------------------------------------------------
+
+
+def test_a_limit_message_shows_the_digits_that_differ():
+    from stage_twin.geometry import Tips, limit_violation
+    from stage_twin.params import GEOMETRY
+
+    lo, hi = GEOMETRY.guide_travel
+    text = limit_violation(Tips(0.0, 0.0), 0.5 * (lo + hi), hi + 1e-10)
+    assert text is not None
+    shown, bound = text.split(" = ")[1].split(" mm")[0], text.split(", ")[-1].split("]")[0]
+    assert shown != bound and float(shown) > float(bound), text
+
+
+def test_max_time_just_over_an_hour_says_how_much(capsys):
+    rc, _, err = run(["move", "--target", "10", "10", "0", "--max-time", "3600.0000000000005"], capsys)
+    assert_refused(rc, err, "3600.0000000000005 s must be", "at most 3600 s")
+
+
+def test_summary_json_records_the_seed(box, capsys, monkeypatch):
+    import json
+
+    from stage_twin.geometry import Pose
+    from stage_twin.loop import MoveConfig
+
+    real = rel.stage_twin.loop.run_move
+
+    def quick(config, seed=0, recorder=None):
+        short = MoveConfig(target=Pose.from_user(-50, 50, 0), plant="kinematic", max_time=0.2, hold_time=0.0)
+        return real(short, seed=seed, recorder=recorder)
+
+    monkeypatch.setattr(rel.experiments, "run_move", quick)
+    monkeypatch.setattr("stage_twin.sensing.microscope.measure_result", lambda r: (1.0, 2.0, 3.0))
+    argv = [
+        "experiment",
+        "fig7",
+        "--trials",
+        "1",
+        "--seed",
+        "42",
+        "--workers",
+        "1",
+        "--out",
+        str(box.root / "r"),
+    ]
+    run(argv, capsys)
+    assert json.loads((box.root / "r" / "fig7" / "summary.json").read_text())["seed"] == 42
+
+
+def test_connect_to_no_viewer_is_refused_before_the_run(box, idle, capsys):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # free once closed: nothing listens there
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    rc, out, err = run(["move", "--target", "10", "10", "0", "--connect", url], capsys)
+    assert_refused(rc, err, f"--connect {url}", "no viewer answers")
+    assert out == ""
+
+
+def test_connect_to_a_listening_viewer_is_accepted():
+    import socket
+
+    from stage_twin.report.recording_args import check_viewer_listens
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        check_viewer_listens(f"rerun+http://127.0.0.1:{s.getsockname()[1]}/proxy")

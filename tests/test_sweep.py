@@ -276,7 +276,8 @@ def test_a_toml_that_cannot_be_read_is_one_line_naming_it(command, kind, tmp_pat
 def test_sweep_plot_of_a_damaged_folder_is_one_line(meta, needle, tmp_path, capsys):
     spec = spec_from_grid("exp1", {"friction.stage_base_mu": [0.05, 0.15]}, **SHORT)
     if meta is None:  # a real sweep.json, a part that is not parquet
-        (tmp_path / "sweep.json").write_text(json.dumps({"spec": jsonable(dataclasses.asdict(spec))}))
+        meta = {"fingerprint": spec.fingerprint(), "spec": jsonable(dataclasses.asdict(spec))}
+        (tmp_path / "sweep.json").write_text(json.dumps(meta))
         (tmp_path / "part-000000.parquet").write_bytes(b"not parquet")
     else:
         (tmp_path / "sweep.json").write_bytes(meta)

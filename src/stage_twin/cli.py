@@ -68,6 +68,17 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class Once(argparse.Action):
+    """An option that may be given once (a second ``--target`` replaced the first)."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: Any, values: Any, option: Any = None
+    ) -> None:
+        if getattr(namespace, self.dest, None) is not self.default:
+            parser.error(f"{option} is given twice (give it once)")
+        setattr(namespace, self.dest, values)
+
+
 def finite_number(text: str) -> float:
     try:
         v = float(text)
@@ -80,10 +91,17 @@ def finite_number(text: str) -> float:
 
 def max_time_s(text: str) -> float:
     """--max-time [s]: longer than the settle window (``MoveConfig.hold_time``), at most an hour."""
+    from .units import apart
+
     v = finite_number(text)
     if not MoveConfig.hold_time < v <= 3600:
+        shown = (
+            apart(v, 3600, MoveConfig.hold_time, decimals=0)[0]
+            if v in (3600, MoveConfig.hold_time) or (f"{v:g}" in ("3600", f"{MoveConfig.hold_time:g}"))
+            else f"{v:g}"
+        )
         raise argparse.ArgumentTypeError(
-            f"{v:g} s must be longer than the {MoveConfig.hold_time:g} s settle window and at most 3600 s"
+            f"{shown} s must be longer than the {MoveConfig.hold_time:g} s settle window and at most 3600 s"
         )
     return v
 
@@ -229,6 +247,7 @@ def _build_parser() -> argparse.ArgumentParser:
     mv.add_argument(
         "--target",
         nargs=3,
+        action=Once,
         type=finite_number,
         required=True,
         metavar=("X_UM", "Y_UM", "THETA_DEG"),
@@ -237,6 +256,7 @@ def _build_parser() -> argparse.ArgumentParser:
     mv.add_argument(
         "--start",
         nargs=3,
+        action=Once,
         type=finite_number,
         default=None,
         metavar=("X_UM", "Y_UM", "THETA_DEG"),
@@ -326,8 +346,9 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--workers",
         type=positive_int,
-        default=os.cpu_count() or 1,
-        help="worker processes (default: the number of cores; at most one per case)",
+        default=None,
+        help="worker processes (default: the number of cores; at most one per case; "
+        "not with --executor serial)",
     )
     sw.add_argument(
         "--executor",
@@ -361,7 +382,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def _twin_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """--param GROUP.FIELD=V flags as {name: value}; each name once."""
-    from .params import parse_value
+    from .params import parse_override
 
     out: dict[str, Any] = {}
     for text in getattr(args, "param", None) or []:
@@ -371,7 +392,7 @@ def _twin_overrides(args: argparse.Namespace) -> dict[str, Any]:
             raise UsageError(f"--param {text!r} must look like group.field=value")
         if name in out:
             raise UsageError(f"--param {name} is given twice")
-        out[name] = parse_value(value)
+        out[name] = parse_override(name, value)
     return out
 
 
@@ -436,9 +457,17 @@ def _cmd_move(args: argparse.Namespace) -> int:
     config = MoveConfig(
         target=Pose.from_user(*args.target), start=_start_pose(args), max_time=args.max_time, **options
     ).validate()
+    from .report.recorder import RecordingIncomplete
+
     rec = recorder_from_args(args, "move")
-    with rec if rec is not None else contextlib.nullcontext():  # closes the recording on error
-        result = run_move(config, seed=args.seed, recorder=rec)
+    result = None
+    try:
+        with rec if rec is not None else contextlib.nullcontext():  # closes the recording on error
+            result = run_move(config, seed=args.seed, recorder=rec)
+    except RecordingIncomplete:
+        if result is not None:
+            _print_move(result, args.json)  # the move ran: its result, then the recording's failure
+        raise
     _print_move(result, args.json)
     return 0 if result.converged else 1
 
@@ -468,7 +497,8 @@ def _prepare(
         )
     check_recording_args(args, [(prefix + spec.name, n) for spec, n in zip(specs, planned)], several_runs)
     check_output_dir(out_root, "--out")
-    return [ResultsWriter(out_root / spec.name, spec, n) for spec, n in zip(specs, planned)]
+    extra = {"seed": args.seed}  # the run's --seed: trial i's seed is the i-th child of it
+    return [ResultsWriter(out_root / spec.name, spec, n, extra) for spec, n in zip(specs, planned)]
 
 
 def _announce(writer: ResultsWriter, options: dict[str, Any]) -> None:
@@ -871,6 +901,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     if args.scheduler and args.executor != "dask":
         raise UsageError("--scheduler goes with --executor dask")
+    if args.executor == "serial" and args.workers is not None:
+        raise UsageError("--workers goes with --executor process or dask (serial runs one case at a time)")
+    if args.workers is None:
+        args.workers = os.cpu_count() or 1
     spec = _sweep_spec(args)
     out = args.out or Path("runs") / "sweep" / spec.name
     n = count_cases(spec)  # within --max-cases (checked with the spec)
@@ -928,11 +962,20 @@ def _cmd_sweep_plot(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.folder}: {exc.strerror}") from None
     if not found:
         raise UsageError(f"{args.folder} is not a sweep folder (no sweep.json)")
+    from .study.sweep import spec_digest
+
     try:
-        spec = json.loads(meta.read_text(encoding="utf-8"))["spec"]
+        doc = json.loads(meta.read_text(encoding="utf-8"))
+        spec = doc["spec"]
         params = [g[0] for g in spec["grid"]] + [r[0] for r in spec["random"]]
-    except (ValueError, KeyError, TypeError, IndexError, RecursionError):  # ValueError: bad JSON or UTF-8
+        altered = spec_digest(spec) != doc.get("fingerprint")
+    except (ValueError, KeyError, TypeError, IndexError, RecursionError, AttributeError):  # bad JSON/UTF-8
         raise UsageError(f"{meta} is not the sweep.json of a sweep (written by stage-twin sweep)") from None
+    if altered:
+        raise UsageError(
+            f"{meta}: its fingerprint does not match its spec (the file was changed): run the sweep "
+            "again into a new folder"
+        )
     rows = load_sweep(args.folder)
     if not params or not rows:
         raise UsageError(

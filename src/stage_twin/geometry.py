@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from .params import GEOMETRY, ParameterError, StageGeometry
+from .units import apart
 
 __all__ = [
     "Pose",
@@ -210,10 +211,8 @@ def limit_violation(
         return None  # the common case, checked without building the names (once per tick)
     for name, v, (lo, hi), what in _hardware(tips, x_pb, y_qb, g):
         if not lo + margin <= v <= hi - margin:
-            return (
-                f"{name} = {v * 1e3:.3f} mm, outside the {what} "
-                f"[{(lo + margin) * 1e3:.3f}, {(hi - margin) * 1e3:.3f}] mm"
-            )
+            shown, low, high = apart(v * 1e3, (lo + margin) * 1e3, (hi - margin) * 1e3)
+            return f"{name} = {shown} mm, outside the {what} [{low}, {high}] mm"
     return None
 
 
@@ -264,10 +263,12 @@ def check_reachable(
     guide ends, or the angular range."""
     lim = g.hand_rotation_limit
     if not abs(pose.theta) < lim:
-        raise ParameterError(
-            f"{what} theta = {math.degrees(pose.theta):.3f} deg is outside the angular "
-            f"range +-{math.degrees(lim):.1f} deg"
-        )
+        deg, lim_deg = math.degrees(pose.theta), math.degrees(lim)
+        shown, limit = f"{deg:.3f}", f"{lim_deg:.1f}"
+        if f"{abs(deg):.3f}" == f"{lim_deg:.3f}":  # just beyond: enough digits to show it
+            shown, limit = apart(deg, math.copysign(lim_deg, deg))
+            limit = limit.lstrip("-")
+        raise ParameterError(f"{what} theta = {shown} deg is outside the angular range +-{limit} deg")
     problem = limit_violation(tips_from_pose(pose, g), *guide_positions(pose, g), g, margin)
     if problem:
         raise ParameterError(f"{what} needs {problem}")

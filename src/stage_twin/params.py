@@ -760,6 +760,24 @@ def parse_value(text: str) -> float | int | str:
         return text.strip()
 
 
+def whole_number_field(name: str) -> bool:
+    """The dotted parameter ``name`` (``"sensors.adc_bits"``) is a field of
+    ``TwinParams`` that holds a whole number (False for any other name)."""
+    group, _, field = name.partition(".")
+    value = getattr(getattr(TwinParams(), group, None), field, None) if field else None
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def parse_override(name: str, text: str) -> float | int | str:
+    """``parse_value(text)`` for the parameter ``name`` as typed on the command
+    line: a whole-number field refuses a number written with a point or an
+    exponent (``16.0``, ``1e1``), as ``TwinParams.validate`` refuses 16.0."""
+    value = parse_value(text)
+    if isinstance(value, float) and math.isfinite(value) and whole_number_field(name):
+        raise ParameterError(f"parameter {name} = {text.strip()} must be a whole number (e.g. 16, not 16.0)")
+    return value
+
+
 def with_overrides(twin: TwinParams, overrides: dict[str, object]) -> TwinParams:
     """A copy of ``twin`` with dotted fields (``"servo.kp"``, ``"friction.model"``)
     replaced, each checked for its type (a whole number for an int field) and

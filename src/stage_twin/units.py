@@ -18,6 +18,7 @@ __all__ = [
     "PER_M_MM",
     "PER_M_NM",
     "PER_M_UM",
+    "apart",
     "from_deg",
     "to_deg",
 ]
@@ -39,3 +40,15 @@ to_deg = math.degrees
 """Radians to degrees (for display)."""
 from_deg = math.radians
 """Degrees (as typed) to radians."""
+
+
+def apart(value: float, *bounds: float, decimals: int = 3) -> tuple[str, ...]:
+    """``value`` and ``bounds`` as text with ``decimals`` decimals, or with as many
+    more as it takes to show ``value`` differ from each bound it differs from
+    (a message must not say 63.909 mm is outside [19.579, 63.909] mm, or that
+    3600.0000000000005 s is not at most 3600 s)."""
+    for d in range(decimals, 18):
+        texts = [f"{v:.{d}f}" for v in (value, *bounds)]
+        if all(texts[0] != t or value == b for t, b in zip(texts[1:], bounds)):
+            return tuple(texts)
+    return tuple(repr(float(v)) for v in (value, *bounds))

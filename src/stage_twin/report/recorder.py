@@ -197,6 +197,27 @@ def check_serve_address(bind: str, port: int) -> None:
             raise OutputError(f"--serve: cannot listen on {ip}:{port}: {why}") from None
 
 
+class RecordingIncomplete(OutputError):
+    """A ``.rrd`` file could not be written to its end (a full disk): one line, exit code 2."""
+
+
+RRD_FOOTER = b"RRF2FOOT"
+"""The tag near the end of a complete ``.rrd`` (rerun-sdk 0.41: ``rerun rrd verify``
+reports a file without it as "Missing RRD footer")."""
+
+
+def rrd_complete(path: Path) -> bool:
+    """The file ``path`` ends with Rerun's footer (its last bytes hold ``RRD_FOOTER``)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, 2)
+            size = fh.tell()
+            fh.seek(max(0, size - 64))
+            return RRD_FOOTER in fh.read()
+    except OSError:
+        return False
+
+
 class RerunRecorder:
     """Logs a run to Rerun. Give exactly one output, or ``save`` plus ``connect``.
 
@@ -309,6 +330,8 @@ class RerunRecorder:
         url = DEFAULT_CONNECT_URL if connect is True else connect
         self._network = bool(url or serve)
         self._owns_server = False
+        self.incomplete: RecordingIncomplete | None = None
+        """Set by ``close`` when the file has no footer (cut short); raised by the ``with`` block's end."""
         if self.path is not None:
             check_output_dir(self.path.parent, "recording folder")
             check_writable_target(self.path, "recording")
@@ -346,6 +369,8 @@ class RerunRecorder:
             self._log_text(f"run raised {text}", "ERROR")
             self._log_text("".join(traceback.format_exception(exc_type, exc, tb)), "DEBUG")
         self.close()
+        if self.incomplete is not None and exc is None:  # else the run's own error is the one to report
+            raise self.incomplete
 
     def close(self) -> None:
         """Flush and close the stream (idempotent), after logging every frame taken;
@@ -359,12 +384,21 @@ class RerunRecorder:
             try:
                 # A file is flushed completely; a network sink may have nobody at the other
                 # end (no viewer running), so give up on it after NETWORK_FLUSH_TIMEOUT.
+                failure = None
                 try:
                     self.stream.flush(timeout_sec=NETWORK_FLUSH_TIMEOUT if self._network else 1e38)
                 except RuntimeError as exc:  # nobody took the data: say so, do not hang
                     log.warning("Rerun recording %r: %s", self.name, exc)
+                    failure = exc
                 if not self._owns_server:  # the server lives until the process exits
                     self.stream.disconnect()
+                if self.path is not None and not rrd_complete(self.path):
+                    why = f"{failure}; " if failure is not None else ""
+                    self.incomplete = RecordingIncomplete(
+                        f"recording {self.path} is incomplete: Rerun could not write it to its end "
+                        f"({why}is the disk full?)"
+                    )
+                    log.error("%s", self.incomplete)
             finally:
                 if self._frames is not None:
                     self._frames.close()

@@ -18,6 +18,7 @@ import argparse
 import contextlib
 import ipaddress
 import math
+import socket
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -180,6 +181,7 @@ def check_recording_args(
         raise ParameterError("--connect '': an empty URL (give none for the default viewer)")
     if connect:
         check_connect_url(connect)
+        check_viewer_listens(connect)
     if save is not None:
         folders: set[Path] = set()
         for run_name, trials in runs:
@@ -200,6 +202,24 @@ def check_recording_args(
                 file=sys.stderr,
                 flush=True,
             )
+
+
+def check_viewer_listens(url: str, timeout: float = 2.0) -> None:
+    """Refuse ``--connect URL`` (one line) when nothing listens at its host and port:
+    the run would go on and the command then wait at its end for a viewer that
+    is not there (~15 s)."""
+    from urllib.parse import urlsplit
+
+    target = urlsplit(url)
+    host, port = target.hostname or "127.0.0.1", target.port or 9876
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise ParameterError(
+            f"--connect {url}: no viewer answers at {host}:{port} "
+            f"({exc.strerror or type(exc).__name__}): start one (rerun) first, or --save a file"
+        ) from None
 
 
 def recorder_from_args(
@@ -239,7 +259,14 @@ def recorder_from_args(
     if rec.url and first_server:
         import atexit
 
-        print(f"Rerun: serving at {rec.url} (connect a viewer: rerun --connect {rec.url})", flush=True)
+        beyond = ""
+        if ipaddress.ip_address("127.0.0.1" if bind == "localhost" else bind).is_unspecified:
+            beyond = (
+                f"; listening on every interface ({bind}): from another machine use this machine's address"
+            )
+        print(
+            f"Rerun: serving at {rec.url} (connect a viewer: rerun --connect {rec.url}{beyond})", flush=True
+        )
         atexit.register(_wait_for_viewer)
     return rec
 
@@ -268,4 +295,7 @@ class TrialRecorders:
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         for rec in self.recorders:
-            rec.__exit__(exc_type, exc, tb)
+            rec.close() if exc is None else rec.__exit__(exc_type, exc, tb)
+        cut = [rec.incomplete for rec in self.recorders if rec.incomplete is not None]
+        if cut and exc is None:  # every trial's results are written: the first cut recording is the error
+            raise cut[0]

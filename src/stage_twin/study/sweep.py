@@ -41,7 +41,7 @@ from ..controllers import registry
 from ..files import check_run_name, read_toml
 from ..geometry import Pose
 from ..loop import MoveConfig, run_move
-from ..params import ParameterError, TwinParams, parse_value, with_overrides
+from ..params import ParameterError, TwinParams, parse_override, whole_number_field, with_overrides
 from .experiments import (
     experiment_names,
     load_experiment,
@@ -66,6 +66,7 @@ __all__ = [
     "parse_param",
     "run_case",
     "run_sweep",
+    "spec_digest",
     "spec_from_grid",
 ]
 
@@ -89,13 +90,6 @@ SPEC_KEYS = {
 MAX_CASES = 10_000
 """The most cases a sweep may have unless raised (``--max-cases``): about a day
 of cases on two cores, and a folder of as many part files."""
-
-
-def _whole_field(name: str) -> bool:
-    """The dotted twin parameter ``name`` holds a whole number (``sensors.adc_bits``)."""
-    group, _, field = name.partition(".")
-    value = getattr(getattr(TwinParams(), group), field)
-    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def count_cases(spec: SweepSpec) -> int:
@@ -194,12 +188,12 @@ class SweepSpec:
                 raise ParameterError(
                     f"sweep {self.name!r}: random {name!r} = [{lo}, {hi}] must be low < high"
                 )
-            with_overrides(TwinParams(), {name: lo})  # names a parameter the twin does not have, or lo
-            if _whole_field(name):
+            if whole_number_field(name):
                 raise ParameterError(
                     f"sweep {self.name!r}: random {name!r}: a whole-number parameter cannot be drawn "
                     "from a range (give its values in [grid])"
                 )
+            with_overrides(TwinParams(), {name: lo})  # names a parameter the twin does not have, or lo
             with_overrides(TwinParams(), {name: hi})
         if self.random and self.samples < 1:
             raise ParameterError(f"sweep {self.name!r}: random ranges need samples >= 1")
@@ -263,6 +257,12 @@ class SweepReport:
     interrupted: bool = False
 
 
+def spec_digest(spec: dict[str, Any]) -> str:
+    """The fingerprint of a spec as ``sweep.json`` holds it (JSON lists for tuples:
+    the same text, so the same digest as ``SweepSpec.fingerprint``)."""
+    return _digest(spec)
+
+
 def _digest(obj: Any) -> str:
     text = json.dumps(obj, sort_keys=True, default=str, allow_nan=False)  # a fingerprint, not a file
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -274,7 +274,7 @@ def parse_param(text: str) -> tuple[str, list[Any]]:
     name = name.strip()
     if not sep or not values or not name:
         raise ParameterError(f"--param {text!r} must look like group.field=v1,v2,...")
-    vals = [parse_value(v) for v in values.split(",")]
+    vals = [parse_override(name, v) for v in values.split(",")]
     for v in vals:
         if isinstance(v, str) and not v:
             raise ParameterError(f"--param {text!r}: an empty value")
@@ -467,6 +467,29 @@ def check_sweep_folder(out_dir: Path, spec: SweepSpec, resume: bool) -> None:
         raise SweepFolderError(
             f"--out {out_dir} holds parts of a sweep without sweep.json: choose another folder"
         )
+    else:
+        other = sorted(n for n in OTHER_RESULTS if (out_dir / n).exists())
+        if other:
+            raise SweepFolderError(
+                f"--out {out_dir} holds the results of another command ({', '.join(other)}): "
+                "choose another folder"
+            )
+    pid = _lock_holder(out_dir / ".lock")
+    if pid is not None:
+        raise SweepFolderError(f"--out {out_dir} is in use by sweep process {pid}")
+
+
+OTHER_RESULTS = ("summary.json", "trials.csv", "trials.parquet", "paths.parquet", "cores.csv", "table2.txt")
+"""Files of an experiment's, a tour's or Table II's folder: a sweep is not written among them."""
+
+
+def _lock_holder(lock: Path) -> int | None:
+    """The pid in the sweep lock ``lock`` if that process is alive, else None."""
+    try:
+        pid = lock.read_text().strip()
+    except OSError:
+        return None
+    return int(pid) if pid.isdigit() and _alive(int(pid)) else None
 
 
 @contextlib.contextmanager

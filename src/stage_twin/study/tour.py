@@ -232,6 +232,8 @@ def load_tour(path: Path | str) -> TourSpec:
     visit = raw.get("visit", [])
     if not (isinstance(visit, list) and all(isinstance(v, str) for v in visit)):
         raise ParameterError(f"{where}: visit must be a list of core names")
+    if "visit" in raw and not visit:
+        raise ParameterError(f"{where}: visit = [] names no core (leave visit out to visit every core)")
     seed = number("seed", 0, whole=True)
     if seed < 0:
         raise ParameterError(f"{where}: seed = {seed} must be >= 0")
