@@ -642,3 +642,19 @@ def test_connect_to_a_listening_viewer_is_accepted():
         s.bind(("127.0.0.1", 0))
         s.listen()
         check_viewer_listens(f"rerun+http://127.0.0.1:{s.getsockname()[1]}/proxy")
+
+
+def test_a_resumed_sweep_interrupted_again_says_what_it_kept(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "o"
+    argv = ["sweep", "exp1", "--param", "servo.kp=1e5", "--max-time", "1.5", "--executor", "serial"]
+    argv += ["--no-maps", "--out", str(out)]
+    assert run(argv, capsys)[0] in (0, 1)
+
+    def ctrl_c(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "_done", ctrl_c)  # Ctrl-C while the resume reads what is on disk
+    rc, _, err = run([*argv, "--resume"], capsys)
+    last = err.strip().splitlines()[-1]  # after the progress bar's
+    assert rc == 130 and "Traceback" not in err, err
+    assert last.startswith(f"stage-twin: interrupted: 1 of 1 case(s) on disk in {out}/"), err

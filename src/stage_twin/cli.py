@@ -930,9 +930,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 bar.set_postfix(failed=failed)
                 bar.update(1)
 
-            report = run_sweep(
-                spec, out, executor=executor, workers=workers, resume=args.resume, progress=progress
-            )
+            try:
+                report = run_sweep(
+                    spec, out, executor=executor, workers=workers, resume=args.resume, progress=progress
+                )
+            except KeyboardInterrupt:  # before the cases were handed out (a resume checking its parts)
+                kept = len(list(out.glob("part-*.parquet")))
+                raise Interrupted(
+                    f"{kept} of {n} case(s) on disk in {out}/ (run again with --resume to finish)"
+                ) from None
     rows = load_sweep(out)
     print(f"ran {report.ran} case(s), {report.skipped} already on disk")
     print(format_rows(rows, spec.parameters))
