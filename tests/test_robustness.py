@@ -6,6 +6,7 @@ scheduler)."""
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -278,12 +279,14 @@ def test_on_start_gets_only_the_cases_left_to_run_on_resume(tmp_path):
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.Popen:
+    """The command in a session of its own: a Ctrl-C at a terminal is os.killpg(pid, SIGINT)."""
     return subprocess.Popen(
         [sys.executable, "-m", "stage_twin", *args],
         cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,
     )
 
 
@@ -499,3 +502,32 @@ def test_the_dask_extra_is_declared_and_dev_keeps_it():
     extras = meta["optional-dependencies"]
     assert any(d.startswith("dask[distributed]") for d in extras["dask"])
     assert any(d.startswith("dask[distributed]") for d in extras["dev"])
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_on_a_dask_cluster_starts_no_more_cases_and_keeps_the_running_ones(tmp_path):
+    """Ctrl-C on a local cluster of two worker processes (the command's process group,
+    as at a terminal): at most the two cases running when it came finish after it;
+    exit 130, and --resume then finishes with the serial rows."""
+    pytest.importorskip("dask.distributed")
+    body = TINY.replace("max_time = 1.5", "max_time = 3.0")
+    suite = tiny(tmp_path, controllers='["sliding_mode"]', body=body)
+    out = tmp_path / "dask"
+    run = _cli(
+        "robustness", str(suite), "--out", str(out), "--executor", "dask", "--workers", "2", cwd=tmp_path
+    )
+    try:
+        _wait_parts(out, 1, run)
+        at_ctrl_c = len(list(out.glob("part-*.parquet")))
+        os.killpg(run.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the local cluster's workers get it too
+        _, stderr = run.communicate(timeout=180)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 130, stderr
+    assert "--resume" in stderr and "Traceback" not in stderr, stderr
+    kept = len(load_sweep(out))
+    assert at_ctrl_c <= kept <= at_ctrl_c + 2 < 8  # the running ones at most; none queued behind them
+    assert main(["robustness", str(suite), "--out", str(out), "--executor", "serial", "--resume"]) == 1
+    assert main(["robustness", str(suite), "--out", str(tmp_path / "serial"), "--executor", "serial"]) == 1
+    assert strip(load_sweep(out)) == strip(load_sweep(tmp_path / "serial"))

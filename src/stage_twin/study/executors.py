@@ -79,6 +79,23 @@ def _quiet_dask() -> Iterator[None]:
             logging.getLogger(n).setLevel(level)
 
 
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while the block starts processes (they keep ignoring it, as the
+    process pool's workers do); the main thread's handler is back after it."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _dask_threads(client: Any, before: int = 0) -> int:
     """Worker threads the scheduler has now (``before`` while the client is not
     connected: it is then reconnecting, and the sweep loop sees the cases cancelled)."""
@@ -130,12 +147,11 @@ def open_executor(
     say = warn or (lambda text: print(text, file=sys.stderr, flush=True))
     with _quiet_dask():
         if scheduler is None:
-            with (
-                LocalCluster(
+            with _sigint_ignored():  # inherited by the worker processes: a Ctrl-C is the command's
+                cluster = LocalCluster(
                     n_workers=wanted, threads_per_worker=1, processes=True, dashboard_address=None
-                ) as cluster,
-                Client(cluster) as client,
-            ):
+                )
+            with cluster, Client(cluster) as client:
                 yield _dask_runner(client, f"a local Dask cluster of {wanted} worker process(es)", say)
             return
         try:
