@@ -483,6 +483,7 @@ def test_a_ctrl_c_on_the_serial_executor_runs_no_case_that_was_not_started(tmp_p
             ["--executor", "dask", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"],
             "--workers does not go",
         ),
+        (["--executor", "dask", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler tcp://127.0.0.1:1: "),
     ],
 )
 def test_sweep_refuses_what_robustness_refuses_about_the_cluster(tmp_path, capsys, extra, needle):
@@ -492,7 +493,7 @@ def test_sweep_refuses_what_robustness_refuses_about_the_cluster(tmp_path, capsy
         rc = exc.code
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1, err
-    assert not (tmp_path / "o").exists()
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())  # nothing written
 
 
 def test_the_dask_extra_is_declared_and_dev_keeps_it():

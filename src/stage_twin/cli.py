@@ -828,12 +828,20 @@ def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: in
 
         start_worker_server()  # the workers' imports go on beside this process's
     failed = 0
-    bar = tqdm(total=None, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True, delay=0.5)
-    say = lambda text: bar.write(text, file=sys.stderr)
-    with bar, open_executor(args.executor, n, args.workers, args.scheduler, warn=say) as runner:
+    bars: list[Any] = []  # the progress bar, once the executor is there (a refusal is one line)
+
+    def say(text: str) -> None:
+        if bars:
+            bars[0].write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    with open_executor(args.executor, n, args.workers, args.scheduler, warn=say) as runner:
         print(f"{label}: {n} case(s) on {runner.where}, results in {out}/", flush=True)
         for w in runner.warnings:
             say(w)
+        bar = tqdm(total=None, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True, delay=0.5)
+        bars.append(bar)
 
         def on_start(todo: int, on_disk: int) -> None:
             bar.reset(total=todo)  # what is left to run, not what is on disk already
@@ -847,18 +855,19 @@ def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: in
             bar.update(1)
 
         try:
-            return run_sweep(
-                spec,
-                out,
-                executor=runner.executor,
-                workers=runner.workers,
-                resume=args.resume,
-                progress=progress,
-                slots=runner.slots,
-                poll=runner.poll,
-                on_start=on_start,
-                **kw,
-            )
+            with bar:
+                return run_sweep(
+                    spec,
+                    out,
+                    executor=runner.executor,
+                    workers=runner.workers,
+                    resume=args.resume,
+                    progress=progress,
+                    slots=runner.slots,
+                    poll=runner.poll,
+                    on_start=on_start,
+                    **kw,
+                )
         except ExecutorLost as exc:
             bar.close()
             where = (
