@@ -149,16 +149,16 @@ def test_a_bad_suite_is_refused_naming_what_is_wrong(tmp_path, edit, needle):
 
 
 def test_bad_command_input_is_one_line_exit_2_and_loses_nothing(tmp_path, capsys):
-    suite = tiny(tmp_path)
+    suite = tiny(tmp_path, controllers='["sliding_mode"]')
     out = tmp_path / "out"
     assert main(["robustness", str(suite), "--out", str(out), "--executor", "serial", "--no-maps"]) in (0, 1)
     parts = {p.name: p.read_bytes() for p in out.glob("part-*.parquet")}
-    assert len(parts) == 16
+    assert len(parts) == 8
     capsys.readouterr()
     bad = tmp_path / "bad.toml"
     bad.write_text(TINY.replace("CONTROLLERS", '["sliding_mode"]').replace("[0.05, 0.5]", "[]"))
     for argv, needle in (
-        ([str(suite), "--max-cases", "10"], "16 cases exceed --max-cases 10"),
+        ([str(suite), "--max-cases", "7"], "8 cases exceed --max-cases 7"),
         ([str(suite), "--condition", "moon"], "--condition 'moon' must be one of nominal, friction"),
         ([str(bad)], "grid 'friction.stage_base_mu' is empty"),
         ([str(suite), "--scheduler", ""], "is empty"),
