@@ -6,6 +6,7 @@ scheduler)."""
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -148,16 +149,16 @@ def test_a_bad_suite_is_refused_naming_what_is_wrong(tmp_path, edit, needle):
 
 
 def test_bad_command_input_is_one_line_exit_2_and_loses_nothing(tmp_path, capsys):
-    suite = tiny(tmp_path)
+    suite = tiny(tmp_path, controllers='["sliding_mode"]')
     out = tmp_path / "out"
     assert main(["robustness", str(suite), "--out", str(out), "--executor", "serial", "--no-maps"]) in (0, 1)
     parts = {p.name: p.read_bytes() for p in out.glob("part-*.parquet")}
-    assert len(parts) == 16
+    assert len(parts) == 8
     capsys.readouterr()
     bad = tmp_path / "bad.toml"
     bad.write_text(TINY.replace("CONTROLLERS", '["sliding_mode"]').replace("[0.05, 0.5]", "[]"))
     for argv, needle in (
-        ([str(suite), "--max-cases", "10"], "16 cases exceed --max-cases 10"),
+        ([str(suite), "--max-cases", "7"], "8 cases exceed --max-cases 7"),
         ([str(suite), "--condition", "moon"], "--condition 'moon' must be one of nominal, friction"),
         ([str(bad)], "grid 'friction.stage_base_mu' is empty"),
         ([str(suite), "--scheduler", ""], "is empty"),
@@ -278,12 +279,14 @@ def test_on_start_gets_only_the_cases_left_to_run_on_resume(tmp_path):
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.Popen:
+    """The command in a session of its own: a Ctrl-C at a terminal is os.killpg(pid, SIGINT)."""
     return subprocess.Popen(
         [sys.executable, "-m", "stage_twin", *args],
         cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,
     )
 
 
@@ -480,6 +483,7 @@ def test_a_ctrl_c_on_the_serial_executor_runs_no_case_that_was_not_started(tmp_p
             ["--executor", "dask", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"],
             "--workers does not go",
         ),
+        (["--executor", "dask", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler tcp://127.0.0.1:1: "),
     ],
 )
 def test_sweep_refuses_what_robustness_refuses_about_the_cluster(tmp_path, capsys, extra, needle):
@@ -489,7 +493,7 @@ def test_sweep_refuses_what_robustness_refuses_about_the_cluster(tmp_path, capsy
         rc = exc.code
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and len(err.strip().splitlines()) == 1, err
-    assert not (tmp_path / "o").exists()
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())  # nothing written
 
 
 def test_the_dask_extra_is_declared_and_dev_keeps_it():
@@ -499,3 +503,32 @@ def test_the_dask_extra_is_declared_and_dev_keeps_it():
     extras = meta["optional-dependencies"]
     assert any(d.startswith("dask[distributed]") for d in extras["dask"])
     assert any(d.startswith("dask[distributed]") for d in extras["dev"])
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_on_a_dask_cluster_starts_no_more_cases_and_keeps_the_running_ones(tmp_path):
+    """Ctrl-C on a local cluster of two worker processes (the command's process group,
+    as at a terminal): at most the two cases running when it came finish after it;
+    exit 130, and --resume then finishes with the serial rows."""
+    pytest.importorskip("dask.distributed")
+    body = TINY.replace("max_time = 1.5", "max_time = 3.0")
+    suite = tiny(tmp_path, controllers='["sliding_mode"]', body=body)
+    out = tmp_path / "dask"
+    run = _cli(
+        "robustness", str(suite), "--out", str(out), "--executor", "dask", "--workers", "2", cwd=tmp_path
+    )
+    try:
+        _wait_parts(out, 1, run)
+        at_ctrl_c = len(list(out.glob("part-*.parquet")))
+        os.killpg(run.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the local cluster's workers get it too
+        _, stderr = run.communicate(timeout=180)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 130, stderr
+    assert "--resume" in stderr and "Traceback" not in stderr, stderr
+    kept = len(load_sweep(out))
+    assert at_ctrl_c <= kept <= at_ctrl_c + 2 < 8  # the running ones at most; none queued behind them
+    assert main(["robustness", str(suite), "--out", str(out), "--executor", "serial", "--resume"]) == 1
+    assert main(["robustness", str(suite), "--out", str(tmp_path / "serial"), "--executor", "serial"]) == 1
+    assert strip(load_sweep(out)) == strip(load_sweep(tmp_path / "serial"))
