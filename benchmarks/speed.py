@@ -98,6 +98,7 @@ from stage_twin.controllers import registry
 from stage_twin.geometry import Pose
 from stage_twin.kinematics import make_model
 from stage_twin.loop import MoveConfig, run_move
+from stage_twin.machine import cpu_model
 from stage_twin.plant.twin import Twin
 from stage_twin.report.recording_args import DEFAULT_MICROSCOPE_HZ, recorder_from_args
 from stage_twin.study.experiments import load_experiment, trial_config, trial_seeds
@@ -235,16 +236,6 @@ def line(fig: Figure) -> str:
 
 
 # -- the machine ----------------------------------------------------------
-def cpu_model() -> str:
-    try:
-        for row in Path("/proc/cpuinfo").read_text().splitlines():
-            if row.startswith("model name"):
-                return row.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def git_state() -> str:
     try:
         sha = subprocess.run(

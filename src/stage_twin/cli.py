@@ -971,6 +971,19 @@ def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: in
             return None
 
 
+def _cases_exit(report: Any, rows: list[dict[str, Any]], out: Path) -> int:
+    """Exit code of a sweep or suite that ran: 130 after a Ctrl-C (saying what it
+    kept), else 0 when every case on disk converged and 1 when some did not."""
+    if report.interrupted:
+        print(
+            f"stage-twin: interrupted; {report.ran} finished case(s) kept in {out}/ "
+            "(run again with --resume to finish)",
+            file=sys.stderr,
+        )
+        return 130
+    return 0 if all(r["converged"] for r in rows) else 1
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from .study.executors import EXIT_EXECUTOR_LOST
     from .study.sweep import check_sweep_folder, count_cases, format_rows, load_sweep
@@ -993,14 +1006,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
         paths = draw_maps(rows, spec.parameters, out, grid=not spec.random)
         print(f"maps: {', '.join(map(str, paths))}")
-    if report.interrupted:
-        print(
-            f"stage-twin: interrupted; {report.ran} finished case(s) kept in {out}/ "
-            "(run again with --resume to finish)",
-            file=sys.stderr,
-        )
-        return 130
-    return 0 if all(r["converged"] for r in rows) else 1
+    return _cases_exit(report, rows, out)
 
 
 def _cmd_sweep_plot(args: argparse.Namespace) -> int:
@@ -1086,14 +1092,7 @@ def _cmd_robustness(args: argparse.Namespace) -> int:
     print(f"ran {report.ran} case(s), {report.skipped} already on disk")
     if rows:
         print(_suite_report(rows, out, suite.name, maps=not args.no_maps))
-    if report.interrupted:
-        print(
-            f"stage-twin: interrupted; {report.ran} finished case(s) kept in {out}/ "
-            "(run again with --resume to finish)",
-            file=sys.stderr,
-        )
-        return 130
-    return 0 if all(r["converged"] for r in rows) else 1
+    return _cases_exit(report, rows, out)
 
 
 def _suite_report(rows: list[dict[str, Any]], out: Path, title: str, maps: bool = True) -> str:
