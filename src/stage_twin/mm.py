@@ -442,9 +442,10 @@ class TwinCamera(SimpleCameraDevice):
 
 @dataclasses.dataclass
 class TwinDevices:
-    """What ``load_devices`` loaded: the shared stage and its three devices."""
+    """What ``load_devices`` loaded: the shared stage and its three devices. It holds
+    no reference to the core (the core's engine holds it: no cycle, so a core that
+    is dropped is freed at once, on the thread that drops it)."""
 
-    core: UniMMCore
     stage: TwinStage
     xy: TwinXY
     theta: TwinTheta
@@ -457,8 +458,8 @@ class TwinDevices:
 
 class TwinEngine(MDAEngine):
     """pymmcore-plus's MDA engine, with the twin's checks: every position of a
-    sequence is refused up front when the stage cannot reach it (and z, which
-    the twin has no focus for); an event's angle (``TwinTheta``'s ``Position``
+    sequence is refused up front when the stage cannot reach it (z positions
+    are the engine's: it logs that there is no focus device); an event's angle (``TwinTheta``'s ``Position``
     property) and (x, y) are one move."""
 
     def __init__(self, mmcore: UniMMCore, devices: TwinDevices):
@@ -580,7 +581,7 @@ def load_devices(
     core.setPixelSizeConfig(PIXEL_CONFIG)
     core.setTimeoutMs(TIMEOUT_MS)
     core.setAutoShutter(False)  # no shutter: the light is always on (module doc)
-    devices = TwinDevices(core, stage, xy, theta, camera, names)
+    devices = TwinDevices(stage, xy, theta, camera, names)
     core.mda.set_engine(TwinEngine(core, devices))
     return devices
 
