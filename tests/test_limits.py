@@ -658,3 +658,9 @@ def test_a_resumed_sweep_interrupted_again_says_what_it_kept(tmp_path, capsys, m
     last = err.strip().splitlines()[-1]  # after the progress bar's
     assert rc == 130 and "Traceback" not in err, err
     assert last.startswith(f"stage-twin: interrupted: 1 of 1 case(s) on disk in {out}/"), err
+
+
+def test_the_shipped_ten_by_ten_tour_loads_and_plans():
+    spec = tour.load_tour(ROOT / "experiments" / "tour_tma100.toml")
+    order, total = tour.tour_order(spec)
+    assert spec.rows == spec.cols == 10 and len({c.name for c in order}) == 100 and total > 0

@@ -49,15 +49,18 @@ def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
         deadline = time.monotonic() + 120
         workers: list = []
         while time.monotonic() < deadline:  # the fork server, the resource tracker, two busy workers
-            family = main.children(recursive=True)
-            workers = [c for c in family if c.ppid() != p.pid]  # the fork server's children
-            if len(workers) >= 2 and all(w.cpu_percent(0.2) > 20 for w in workers):
-                break
+            try:
+                family = main.children(recursive=True)
+                workers = [c for c in family if c.ppid() != p.pid]  # the fork server's children
+                if len(workers) >= 2 and all(w.cpu_percent(0.2) > 20 for w in workers):
+                    break
+            except psutil.NoSuchProcess:  # a short-lived helper ended meanwhile
+                pass
             time.sleep(0.2)
         else:
             pytest.fail("the workers did not start")
         pids = [c.pid for c in main.children(recursive=True)]
-        assert len(pids) >= 3, pids
+        assert len(pids) >= 3, pids  # the fork server and two workers at least (and the tracker)
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=10)
         time.sleep(5)
