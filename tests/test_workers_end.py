@@ -46,14 +46,14 @@ def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
     pids: list[int] = []
     try:
         main = psutil.Process(p.pid)
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 240
         workers: list = []
         while time.monotonic() < deadline:  # the fork server, the resource tracker, two busy workers
             try:
                 family = main.children(recursive=True)
                 workers = [c for c in family if c.ppid() != p.pid]  # the fork server's children
-                if len(workers) >= 2 and all(w.cpu_percent(0.2) > 20 for w in workers):
-                    break
+                if len(workers) >= 2 and all(sum(w.cpu_times()[:2]) > 0.5 for w in workers):
+                    break  # both are running their trial or case (CPU time, not a share: a loaded machine)
             except psutil.NoSuchProcess:  # a short-lived helper ended meanwhile
                 pass
             time.sleep(0.2)

@@ -95,11 +95,9 @@ def max_time_s(text: str) -> float:
 
     v = finite_number(text)
     if not MoveConfig.hold_time < v <= 3600:
-        shown = (
-            apart(v, 3600, MoveConfig.hold_time, decimals=0)[0]
-            if v in (3600, MoveConfig.hold_time) or (f"{v:g}" in ("3600", f"{MoveConfig.hold_time:g}"))
-            else f"{v:g}"
-        )
+        shown = f"{v:g}"
+        if shown in ("3600", f"{MoveConfig.hold_time:g}"):  # just beyond a bound: show by how much
+            shown = apart(v, 3600, MoveConfig.hold_time, decimals=0)[0]
         raise argparse.ArgumentTypeError(
             f"{shown} s must be longer than the {MoveConfig.hold_time:g} s settle window and at most 3600 s"
         )
