@@ -12,7 +12,7 @@ from typing import Any
 
 from stage_twin.params import ParameterError
 
-from . import shooting, shooting_path, sliding_mode
+from . import shooting, shooting_envelope, shooting_path, sliding_mode
 from .base import Context, Controller, Entry
 
 __all__ = ["REGISTRY", "build", "entry", "names", "register"]
@@ -56,3 +56,4 @@ def build(name: str, config: Any, context: Context) -> Controller:
 register(sliding_mode.ENTRY)
 register(shooting.ENTRY)
 register(shooting_path.ENTRY)
+register(shooting_envelope.ENTRY)

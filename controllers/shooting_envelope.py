@@ -1,0 +1,677 @@
+"""Shooting inside a theta envelope, tracked and replanned on the estimate (not the paper's).
+
+Why it exists: measured on Exp 2 ([100 um, 100 um, +10 deg]) with the fiber
+cable on (``CableParams.typical()``, bracket at 11 deg) and with
+``--profile hardware``, both earlier shooting controllers fail, for one
+reason: their plans swing theta far outside [start, target] and the twin,
+pulled by the cable, does not follow the swing the model predicts.
+
+* ``shooting``'s plan turns the stage the wrong way first; with the cable the
+  twin turns further than the model says, to -5 deg after 5.6 s, where the
+  loop stops the move as ``diverged`` (|e_theta| grew 5 deg past its start
+  value). On the nominal twin the same plan overshoots to 14 deg (past the
+  11 deg bracket).
+* ``shooting_path``'s least-travel plan dips to -1.2 deg on its model and to
+  -2.1 deg on the nominal twin (it then overshoots to 11.3 deg); with the
+  cable (or the hardware profile) the dip reaches -5 deg after 9.7 s: the
+  same ``diverged`` stop. Its plan is moved open loop, so nothing catches the
+  drift until the loop's guard does.
+
+How this controller differs (it is a ``PathShootingController``: the same
+rounds of stand still, average, plan, move; the same guard near a range end):
+
+* **A theta envelope on every substep of every plan**: theta stays within
+  [min(theta_0, theta_goal) - ``theta_margin``, max(...) + ``theta_margin``]
+  (theta_0 where the plan starts), i.e. the plan never swings past the target
+  angle toward a bracket nor turns the wrong way by more than the margin;
+  together with every range (PZT strokes, guide travel, fiber range,
+  ``shooting_path.path_bounds``) ``keep_clear`` inside.
+* **A cheap planner** (``plan_envelope``): Gauss-Newton projection, each step
+  the least-norm solution of the linearised end-pose equations together with
+  every violated bound of every substep (one RK4 substep per 2 mm of tip
+  travel while it iterates, analytic Jacobians ``shooting._node_jacobians``),
+  from ``shooting``'s Gauss-Newton plan, then a polish of the end pose on the
+  0.5 mm substeps of the roll-out; no SLSQP (``shooting_path``'s SLSQP plans
+  take 0.3-3 s of wall time each, which is what slows its loop to 0.75x of
+  bare ``mj_step``).
+* **Tracking and replanning on the estimate**: while a plan is moved, the
+  observed pose is compared every tick with the pose the model predicts for
+  the tip displacement sent so far; when they differ by more than
+  ``track_tolerance`` (x, y and theta weighted by D_y), the rest of the plan
+  is replanned from the observed pose without stopping, warm-started from
+  the unmoved rest (so the new plan is the nearby local solution, not
+  another one). The drift the cable or the friction adds is taken out as it
+  grows, so theta stays near the planned, enveloped path.
+
+Chosen defaults (beyond ``PathShootingConfig``'s): theta_margin 0.25 deg
+(the 11 deg bracket is 1 deg past Exp 2's target; the tracking lets the twin
+stray ~0.15 deg from the plan before it replans); track_tolerance 0.1 mm
+(about 0.12 deg of theta at D_y; the per-tick noise of the estimate,
+0.36 um, is 300 times smaller); 8 segments for large plans, shooting's 6 for
+corrections under ``optimise_above``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from stage_twin.geometry import Pose, limit_value_jacobian, limit_values
+from stage_twin.kinematics import PassiveModel, rate_matrix
+from stage_twin.params import GEOMETRY, CableParams, ParameterError, StageGeometry
+from stage_twin.sensing.observer import Estimate
+
+from .base import Context, Entry
+from .shooting import MOVE, ShootingController, _node_jacobians, _nodes, _paths, _plan, _weights, plan_moves
+from .shooting_path import (
+    PathPlan,
+    PathShootingConfig,
+    PathShootingController,
+    PathShootingStatus,
+    _counts,
+    _polish,
+    _roll,
+    path_clearance,
+)
+
+__all__ = [
+    "ENTRY",
+    "EnvelopeConfig",
+    "EnvelopeController",
+    "envelope_bounds",
+    "plan_envelope",
+    "theta_envelope",
+]
+
+
+def theta_envelope(theta0: float, theta_goal: float, margin: float) -> tuple[float, float]:
+    """[lo, hi] [rad] of theta along a plan from theta0 to theta_goal: between
+    the two, widened by ``margin`` on each side."""
+    return min(theta0, theta_goal) - margin, max(theta0, theta_goal) + margin
+
+
+@dataclass(frozen=True)
+class Bracket:
+    """Where the fiber cable's clamp meets the PZT bracket (``CableParams``):
+    the clamp, at ``clamp`` [m] in {W} at the home pose and carried with the
+    stage, must stay outside the circle of ``radius`` [m] about ``centre``
+    [m, {W}] (``plant.disturbances.bracket_point``, the same construction)."""
+
+    clamp: tuple[float, float]
+    centre: tuple[float, float]
+    radius: float = 1.0
+
+    @classmethod
+    def of(cls, cable: CableParams) -> Bracket:
+        """The bracket of ``cable``'s geometry (its magnitudes do not matter:
+        a plan keeps clear of it whether or not the cable pulls)."""
+        ax, ay = cable.attach_home()
+        c, s = math.cos(cable.bracket_angle), math.sin(cable.bracket_angle)
+        p = np.array([c * ax - s * ay, s * ax + c * ay])  # the clamp at (0, 0, bracket_angle)
+        tangent = np.array([-p[1], p[0]]) / math.hypot(*p)
+        centre = p + math.copysign(1.0, cable.bracket_angle) * tangent
+        return cls((ax, ay), (float(centre[0]), float(centre[1])), 1.0)
+
+    def clearance(self, poses: np.ndarray) -> np.ndarray:
+        """Distance [m] of the clamp from the bracket face at poses (3, ...)
+        (negative: pressed into it)."""
+        x, y, th = poses[0], poses[1], poses[2]
+        c, s = np.cos(th), np.sin(th)
+        ax, ay = self.clamp
+        dx = x + c * ax - s * ay - self.centre[0]
+        dy = y + s * ax + c * ay - self.centre[1]
+        return np.hypot(dx, dy) - self.radius
+
+    def clearance_jacobian(self, poses: np.ndarray) -> np.ndarray:
+        """d ``clearance`` / d [x, y, theta]: shape (3, ...)."""
+        x, y, th = poses[0], poses[1], poses[2]
+        c, s = np.cos(th), np.sin(th)
+        ax, ay = self.clamp
+        dx = x + c * ax - s * ay - self.centre[0]
+        dy = y + s * ax + c * ay - self.centre[1]
+        n = np.hypot(dx, dy)
+        nx, ny = dx / n, dy / n
+        return np.array([nx, ny, nx * (-s * ax - c * ay) + ny * (c * ax - s * ay)])
+
+
+NO_BRACKET = 1.0
+"""The clearance [m] reported when no bracket is given (far beyond any bound)."""
+
+
+def envelope_bounds(
+    start: Pose,
+    goal: Pose,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    theta_range: tuple[float, float],
+    keep_clear: float,
+    bracket: Bracket | None,
+    bracket_clear: float,
+    g: StageGeometry = GEOMETRY,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of the bounded coordinates (``_bounded``: [x_Q, y_P, x_P^B,
+    y_Q^B, theta, bracket clearance] [m, m, m, m, rad, m]) that a plan from
+    ``start`` to ``goal`` keeps: each range ``keep_clear`` inside, theta in
+    ``theta_range``, the clamp ``bracket_clear`` from the bracket (or half as
+    far as it is at the goal, when that is nearer); each relaxed to where
+    ``start`` is when it is outside."""
+    v0 = _bounded(start.as_array()[None, :], g, bracket)[:, 0]
+    at_goal = float(_bounded(goal.as_array()[None, :], g, bracket)[5, 0])
+    near = min(bracket_clear, 0.5 * at_goal, at_goal)
+    th_lo, th_hi = min(theta_range[0], goal.theta), max(theta_range[1], goal.theta)
+    b_lo = np.concatenate([lo + keep_clear, [th_lo, near]])
+    b_hi = np.concatenate([hi - keep_clear, [th_hi, math.inf]])
+    return np.minimum(b_lo, v0), np.maximum(b_hi, v0)
+
+
+def _bounded(nodes: np.ndarray, g: StageGeometry, bracket: Bracket | None) -> np.ndarray:
+    """[x_Q, y_P, x_P^B, y_Q^B, theta, bracket clearance] at each pose of
+    ``nodes`` (N x 3): 6 x N."""
+    far = np.full(len(nodes), NO_BRACKET) if bracket is None else bracket.clearance(nodes.T)
+    return np.vstack([limit_values(Pose(*nodes.T), g), nodes[:, 2], far])
+
+
+def _bounded_jacobian(
+    nodes: np.ndarray, sens: np.ndarray, g: StageGeometry, bracket: Bracket | None
+) -> np.ndarray:
+    """d ``_bounded`` / d moves at each node: 6 x N x 2k, from the node Jacobians
+    ``sens`` (N x 3 x 2k), ``geometry.limit_value_jacobian`` and
+    ``Bracket.clearance_jacobian``."""
+    dv = np.einsum("lpn,npk->lnk", limit_value_jacobian(Pose(*nodes.T), g), sens)
+    if bracket is None:
+        db = np.zeros_like(sens[None, :, 2, :])
+    else:
+        db = np.einsum("pn,npk->nk", bracket.clearance_jacobian(nodes.T), sens)[None]
+    return np.concatenate([dv, sens[None, :, 2, :], db])
+
+
+def _nnls(a: np.ndarray, b: np.ndarray, maxiter: int) -> np.ndarray:
+    """argmin ||a x - b|| over x >= 0: the active-set algorithm of Lawson and
+    Hanson (Solving Least Squares Problems, 1974, ch. 23), as
+    ``scipy.optimize.nnls`` has it; here so that a plan does not import
+    scipy.optimize (0.6-1.9 s the first time)."""
+    n = a.shape[1]
+    x = np.zeros(n)
+    passive = np.zeros(n, dtype=bool)
+    tol = 10 * np.finfo(float).eps * float(np.abs(a).sum(axis=0).max(initial=0.0)) * max(a.shape)
+    w = a.T @ b
+    for _ in range(maxiter):
+        if passive.all() or float(np.max(w, where=~passive, initial=-np.inf)) <= tol:
+            break
+        passive[int(np.argmax(np.where(passive, -np.inf, w)))] = True
+        while True:
+            z = np.zeros(n)
+            z[passive] = np.linalg.lstsq(a[:, passive], b, rcond=None)[0]
+            if np.all(z[passive] > tol):
+                break
+            bad = passive & (z <= tol) & (x > z)
+            if not bad.any():
+                break
+            alpha = float(np.min(x[bad] / (x[bad] - z[bad])))
+            x = x + alpha * (z - x)
+            passive &= x > tol
+        x = z
+        w = a.T @ (b - a @ x)
+    return x
+
+
+def _least_distance(g_mat: np.ndarray, h: np.ndarray) -> np.ndarray | None:
+    """The smallest y (2-norm) with g_mat y >= h, or None if there is none:
+    least-distance programming through one non-negative least squares
+    (Lawson and Hanson, 1974, ch. 23)."""
+    n = g_mat.shape[1]
+    e = np.vstack([g_mat.T, h[None, :]])
+    f = np.zeros(n + 1)
+    f[-1] = 1.0
+    u = _nnls(e, f, 3 * e.shape[1])
+    r = e @ u - f
+    if abs(r[-1]) < 1e-12:
+        return None
+    return -r[:n] / r[-1]
+
+
+def plan_envelope(
+    model: PassiveModel,
+    start: Pose,
+    goal: Pose,
+    bounds: tuple[np.ndarray, np.ndarray],
+    segments: int = 8,
+    g: StageGeometry = GEOMETRY,
+    warm: np.ndarray | None = None,
+    phase: float = 0.0,
+    iterations: int = 40,
+    near: float = 5e-3,
+    shortest: bool = True,
+    bracket: Bracket | None = None,
+) -> np.ndarray:
+    """Tip displacements (k x 2) [m] that take ``model`` from ``start`` to
+    ``goal`` with every RK4 substep (one per 2 mm of tip travel) inside
+    ``bounds`` (``envelope_bounds``) and the least sum of squared tip
+    displacements: sequential least-distance programming from ``warm`` (or
+    ``shooting``'s Gauss-Newton plan with starting loop ``phase``). Each step
+    linearises the end pose (equalities) and every bound of every substep
+    within ``near`` [m, theta at D_y] of its limit (inequalities) about the
+    plan, solves for the least-norm plan that meets them (the equalities by
+    their null space, the inequalities by ``_least_distance``) and moves
+    towards it inside a trust region; then ``shooting_path._polish`` of the
+    end pose on the 0.5 mm substeps. The caller checks the result (the bounds
+    on those substeps, the miss)."""
+    p0, target = start.as_array(), goal.as_array()
+    if warm is None:
+        warm, _, _ = _plan(model, start, goal, segments, g, 30, phase, 2e-3)
+    moves = np.array(warm, float)
+    k = moves.size
+    scale = max(float(np.abs(moves).max()), 1e-7)  # [m]: the variables are moves / scale
+    lo, hi = bounds
+    unit = np.array([1.0, 1.0, 1.0, 1.0, g.d_y, 1.0]) / scale  # each bound row in units of scale
+    w = _weights(g) / scale
+    z = moves.ravel() / scale
+    anchor, trust = (1.0, 0.2) if shortest else (0.0, 0.5)
+    counts = _counts(moves)  # held while it iterates (a change would move the nodes)
+    for i in range(iterations):
+        moves = z.reshape(-1, 2) * scale
+        if i % 10 == 9:  # the segments' lengths changed: count their substeps again
+            counts = [max(a, b) for a, b in zip(counts, _counts(moves))]
+        paths = _roll(model, p0, moves, counts, g)
+        nodes = _nodes(paths)
+        sens = _node_jacobians(model, paths, moves, g) * scale  # d pose / d z
+        v = _bounded(nodes[1:], g, bracket)
+        r_end = (nodes[-1] - target) * w
+        over = np.maximum(v - hi[:, None], 0.0) + np.maximum(lo[:, None] - v, 0.0)
+        inside = float(over.max()) < 1e-5
+        if inside or i >= iterations // 2:
+            anchor, trust = 0.0, 0.5  # shaped (or out of time): now only meet the end pose
+        if float(np.linalg.norm(r_end)) < 1e-9 / scale and inside:
+            break  # the polish puts the end on the goal; 10 um past a bound is inside the check
+        jac_end = w[:, None] * sens[-1]
+        jac_b = _bounded_jacobian(nodes[1:], sens[1:], g, bracket) * unit[:, None, None]  # 6 x N x k
+        # Linearised: jac_end z' = jac_end z - r_end; lo <= v + jac_b (z' - z) <= hi.
+        u_svd, sv, vt = np.linalg.svd(jac_end)
+        rank = int((sv > sv[0] * 1e-10).sum())
+        z_p = vt[:rank].T @ ((u_svd[:, :rank].T @ (jac_end @ z * anchor - r_end)) / sv[:rank]) + z * (
+            1 - anchor
+        )
+        basis = vt[rank:].T  # k x (k - rank), orthonormal: z' = z_p + basis y
+        s_lo = ((v - lo[:, None]) * unit[:, None]).ravel()  # slack [scale units], 5N
+        s_hi = ((hi[:, None] - v) * unit[:, None]).ravel()
+        jb = jac_b.reshape(-1, k)
+        base = jb @ (z_p - z)  # change of each bound row at y = 0
+        pick_lo, pick_hi = s_lo < near / scale, s_hi < near / scale
+        g_mat = np.vstack([jb[pick_lo] @ basis, -jb[pick_hi] @ basis])
+        h = np.concatenate([-s_lo[pick_lo] - base[pick_lo], -s_hi[pick_hi] + base[pick_hi]])
+        y = _least_distance(g_mat, h) if len(h) else np.zeros(basis.shape[1])
+        if y is None:
+            break  # no plan meets the linearised bounds here
+        step = z_p + basis @ y - z
+        cap = trust * max(float(np.linalg.norm(z)), 1.0)
+        norm = float(np.linalg.norm(step))
+        z = z + (step * cap / norm if norm > cap else step)
+    moves, _ = _polish(model, p0, target, z.reshape(-1, 2) * scale, g)
+    return moves
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig(PathShootingConfig):
+    """``PathShootingConfig`` and the envelope and tracking tunables (module doc: chosen defaults)."""
+
+    theta_margin: float = math.radians(0.25)
+    """How far past the start or the target angle a plan may turn theta [rad]."""
+    bracket: bool = True
+    """Keep the cable clamp clear of the PZT bracket (``Bracket``; the cable's
+    default routing, ``CableParams``) whether or not a cable is modelled."""
+    bracket_angle: float = math.radians(11.0)
+    """theta [rad] at which the clamp meets the bracket with O at home (``CableParams.bracket_angle``)."""
+    bracket_clear: float = 0.5e-3
+    """Plans keep the clamp this far from the bracket face [m] (or half as far
+    as the target is, when it is nearer)."""
+    gain_range: tuple[float, float] = (0.5, 2.0)
+    """The learned bracket gain is held in this range (``_aim``)."""
+    track_time: float = 0.25
+    """Time constant [s] in which the feedback takes out a deviation from the plan."""
+    replan_above: float = 10e-3
+    """Replan only while more than this much tip travel is left [m] (nearer the
+    end a replan needs a loop as large as the rest; the next round corrects)."""
+    track_tolerance: float = 0.3e-3
+    """Replan the rest of a move when the observed pose is this far from the
+    predicted one [m, theta weighted by D_y]."""
+    replans: int = 40
+    """Replans at most per round (then the round's plan is moved to its end)."""
+    plan_iterations: int = 40
+    """Gauss-Newton projection steps per plan."""
+
+    def validate(self) -> EnvelopeConfig:
+        super().validate()
+        for name in ("replans", "plan_iterations"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ParameterError(f"shooting_envelope.{name} = {v!r} must be a whole number >= 0")
+        if not (
+            isinstance(self.bracket_angle, (int, float)) and 1e-3 <= abs(self.bracket_angle) <= math.pi / 4
+        ):
+            raise ParameterError(
+                f"shooting_envelope.bracket_angle = {self.bracket_angle!r} rad must be 0.001 to pi/4 in size"
+            )
+        lo_g, hi_g = self.gain_range
+        if not (math.isfinite(lo_g) and math.isfinite(hi_g) and 0 < lo_g <= 1 <= hi_g):
+            raise ParameterError(
+                f"shooting_envelope.gain_range = {self.gain_range} must hold 0 < lo <= 1 <= hi"
+            )
+        for name, hi in (
+            ("theta_margin", math.radians(5.0)),
+            ("bracket_clear", 10e-3),
+            ("track_tolerance", 10e-3),
+            ("track_time", 10.0),
+            ("replan_above", 1.0),
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
+                raise ParameterError(f"shooting_envelope.{name} = {v!r} must be in (0, {hi:g}]")
+        return self
+
+
+class EnvelopeController(PathShootingController):
+    """``PathShootingController`` with enveloped plans, tracked and replanned (module doc)."""
+
+    config: EnvelopeConfig
+
+    def __init__(self, config: EnvelopeConfig, context: Context):
+        super().__init__(config, context)
+        self.bracket = (
+            Bracket.of(dataclasses.replace(CableParams(), bracket_angle=config.bracket_angle))
+            if config.bracket
+            else None
+        )
+        self.replanned = 0
+        """Moves replanned on the way since ``reset``."""
+        self._lo_hi = (self.bounds[0].tolist(), self.bounds[1].tolist())
+
+    def describe(self) -> dict[str, Any]:
+        return {**super().describe(), "replanned": self.replanned}
+
+    def reset(self, target: Pose) -> None:
+        super().reset(target)
+        self.replanned = 0
+        self._expected: list[np.ndarray] = []
+        """Predicted pose before each tick of the plan, and at its end."""
+        self._moves: list[np.ndarray] = []
+        """The plan being moved: its tip displacements [m]."""
+        self._ticks: list[int] = []
+        """Ticks of each of ``_moves``."""
+        self._goal: Pose | None = None
+        self._envelope: tuple[float, float] | None = None
+        """theta [rad] every plan of the move keeps to (``theta_envelope`` of the
+        first plan's start and the target), or no further out than its start."""
+        self._round_replans = 0
+        self._track = False
+        self._fallback = False
+
+    def update(self, estimate: Estimate, t: float) -> np.ndarray:
+        pose = estimate.pose
+        x, y, th = pose.x, pose.y, pose.theta
+        clearance = self._clearance(x, y, th)
+        if self._queue and clearance < self.config.stop_clear:  # shooting_path's guard
+            self._queue.clear()
+            self._last = None
+            self.cut_short += 1
+        expected = None
+        if self._queue and self._goal is not None:
+            expected = self._expected[len(self._expected) - 1 - len(self._queue)]
+            s = self._scale
+            dev = math.sqrt(
+                (x - expected[0]) ** 2 + (y - expected[1]) ** 2 + ((th - expected[2]) * s[2]) ** 2
+            )
+            if (
+                self._track
+                and dev > self.config.track_tolerance
+                and self._round_replans < self.config.replans
+                and len(self._queue) * self.period * self.config.speed > self.config.replan_above
+            ):
+                self._replan(pose)
+                expected = self._expected[0]
+        u = ShootingController.update(self, estimate, t)  # the rounds (the guard is above)
+        st = self._status
+        self._status = PathShootingStatus(st.phase, st.e_x, st.e_y, st.e_theta, st.bracket_gain, clearance)
+        if self._track or self._fallback:
+            self._last = None  # a large or fallback round teaches no bracket gain
+        if expected is not None and st.phase == MOVE and self._goal is not None and self._track:
+            u = u + self._feedback(pose, expected)
+        return u
+
+    def _clearance(self, x: float, y: float, th: float) -> float:
+        """``path_clearance`` of one pose, its smallest entry [m], in floats
+        (``geometry.limit_value_jacobian``: x_Q = x - Y_O tan, y_P = y - X_O tan,
+        x_P^B = X_O / cos, y_Q^B = Y_O / cos with X_O = x - D_x, Y_O = D_y - y)."""
+        g = self.geometry
+        big_x, big_y = x - g.d_x, g.d_y - y
+        c, t = math.cos(th), math.tan(th)
+        lo, hi = self._lo_hi
+        v = (x - big_y * t, y - big_x * t, big_x / c, big_y / c)
+        return min(min(vi - li, hi_i - vi) for vi, li, hi_i in zip(v, lo, hi))
+
+    def _feedback(self, pose: Pose, expected: np.ndarray) -> np.ndarray:
+        """Tip velocities [m/s] that take the first-order part of (expected -
+        observed pose) out in ``track_time``: least squares through the model's
+        rate matrix F (x, y and theta weighted by D_y; the 2 x 2 normal
+        equations), at most half the plan speed."""
+        f = rate_matrix(self.model, pose, self.geometry).tolist()
+        dy = self.geometry.d_y
+        (a0, b0), (a1, b1), (a2, b2) = f
+        a2, b2 = a2 * dy, b2 * dy
+        e0, e1, e2 = expected[0] - pose.x, expected[1] - pose.y, (expected[2] - pose.theta) * dy
+        m00, m01, m11 = a0 * a0 + a1 * a1 + a2 * a2, a0 * b0 + a1 * b1 + a2 * b2, b0 * b0 + b1 * b1 + b2 * b2
+        r0, r1 = a0 * e0 + a1 * e1 + a2 * e2, b0 * e0 + b1 * e1 + b2 * e2
+        det = m00 * m11 - m01 * m01
+        if not det > 0:
+            return np.zeros(2)
+        k = 1.0 / (det * self.config.track_time)
+        du0, du1 = (m11 * r0 - m01 * r1) * k, (m00 * r1 - m01 * r0) * k
+        cap = 0.5 * min(self.config.speed, self.max_speed)
+        norm = math.hypot(du0, du1)
+        scale = cap / norm if norm > cap else 1.0
+        return np.array([du0 * scale, du1 * scale])
+
+    def _aim(self, err: np.ndarray) -> np.ndarray:
+        """``ShootingController._aim`` with the bracket gain kept in
+        [``gain_range``] and positive: measured with the cable on, the gain
+        learned from rounds near its noise (0.07 mm corrections on
+        [150 um, -80 um, 4 deg]) ran 0.84, 0.46, 0.22, then -0.81, and the next
+        aim, divided by it, was ten times the error. A gain outside the range
+        is taken as noise: the round aims at the error itself."""
+        aim = super()._aim(err)
+        lo, hi = self.config.gain_range
+        if lo <= self.bracket_gain <= hi:
+            return aim
+        self.bracket_gain = min(max(self.bracket_gain, lo), hi) if self.bracket_gain > 0 else 1.0
+        w = self._bracket
+        beta = float(w @ (err * self._scale))
+        wanted = beta / self.bracket_gain if abs(beta) > self.config.bracket_dead_band else 0.0
+        return err + (wanted - beta) * w / self._scale
+
+    # -- planning ---------------------------------------------------------------------------
+
+    def _bounds(self, start: Pose, goal: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """``envelope_bounds`` from ``start``: theta within the round's envelope
+        (set by its first plan: between where the round started and its goal)."""
+        lo, hi = self.bounds
+        env = self._envelope or theta_envelope(start.theta, goal.theta, self.config.theta_margin)
+        cfg = self.config
+        return envelope_bounds(
+            start, goal, lo, hi, env, cfg.keep_clear, self.bracket, cfg.bracket_clear, self.geometry
+        )
+
+    def _check(self, start: Pose, goal: Pose, moves: np.ndarray, error: float) -> PathPlan | None:
+        """The plan of ``moves`` if every 0.5 mm substep of its roll-out is
+        ``limit_margin`` inside every range (or no nearer than the start), theta
+        within twice ``theta_margin`` of [start, goal] (the planner aims at
+        once: its substeps are 2 mm apart), and its end misses by < 1 nm or 5 %
+        of ``error``."""
+        lo, hi = self.bounds
+        g = self.geometry
+        p0 = start.as_array()
+        nodes = _nodes(_paths(self.model, p0, moves, g))
+        miss = float(np.linalg.norm((nodes[-1] - goal.as_array()) * _weights(g)))
+        if not (math.isfinite(miss) and miss <= max(1e-9, 0.05 * error)):
+            return None
+        clearance = path_clearance(nodes.T, lo, hi, g).min(axis=1)
+        need = np.minimum(self.config.limit_margin, path_clearance(p0, lo, hi, g))
+        if not np.all(clearance >= need - 1e-9):
+            return None
+        env = self._envelope or theta_envelope(start.theta, goal.theta, self.config.theta_margin)
+        slack = self.config.theta_margin
+        th = nodes[:, 2]
+        th_lo, th_hi = min(env[0], start.theta, goal.theta), max(env[1], start.theta, goal.theta)
+        if th.min() < th_lo - slack or th.max() > th_hi + slack:
+            return None
+        if self.bracket is not None:
+            near = self.bracket.clearance(np.array([p0, goal.as_array()]).T)
+            need_b = min(
+                0.5 * self.config.bracket_clear, 0.25 * float(near[1]), float(near[1]), float(near[0])
+            )
+            if float(self.bracket.clearance(nodes.T).min()) < need_b - 1e-9:
+                return None
+        travel = float(np.linalg.norm(moves, axis=1).sum())
+        return PathPlan(moves, miss, travel, clearance, optimised=False)
+
+    def _feasible_plan(self, start: Pose, goal: Pose, error: float) -> np.ndarray | None:
+        """A plan that passes ``_check``: for a correction under
+        ``optimise_above`` shooting's own plan (over its six starting loops), else
+        (or when none passes) ``plan_envelope``'s shortest plan from shooting's
+        plan at each of ``starts`` starting loops, the first that passes.
+        (Tried and not kept: a failing correction projected into the bounds
+        with the least change; Exp 2 then timed out at 120 s, where this
+        settles in 42 s.)"""
+        cfg, g = self.config, self.geometry
+        if self._envelope is None:  # the move's first plan: from where the stage starts
+            self._envelope = theta_envelope(start.theta, goal.theta, cfg.theta_margin)
+        best: PathPlan | None = None
+        if error < cfg.optimise_above:
+            for phase in np.linspace(0.0, 2 * math.pi, 6, endpoint=False):
+                moves, _ = plan_moves(self.model, start, goal, cfg.fine_segments, g, phase=phase)
+                best = self._check(start, goal, moves, error)
+                if best is not None:
+                    break
+        if best is None:
+            bounds = self._bounds(start, goal)
+            for phase in np.linspace(0.0, 2 * math.pi, cfg.starts, endpoint=False):
+                moves = plan_envelope(
+                    self.model,
+                    start,
+                    goal,
+                    bounds,
+                    cfg.segments,
+                    g,
+                    phase=float(phase),
+                    iterations=cfg.plan_iterations,
+                    bracket=self.bracket,
+                )
+                best = self._check(start, goal, moves, error)
+                if best is not None:
+                    break
+        self._goal = None
+        self._fallback = False
+        if best is None and self.target is not None and goal != self.target:
+            # The goal aimed past the target along the bracket direction (the
+            # learned bracket gain) has no plan: plan for the target itself and
+            # learn the gain again.
+            self.bracket_gain = 1.0
+            err = float(np.linalg.norm((self.target.as_array() - start.as_array()) * self._scale))
+            fallback = self._feasible_plan(start, self.target, err)
+            self._fallback = True
+            return fallback
+        if best is None:
+            return None
+        self.plans.append(best)
+        self._goal = goal
+        self._round_replans = 0
+        # Track (feedback and replans) only the large plans: a correction's loop
+        # is answered by the twin with its own bracket gain, which the next
+        # round learns; feedback would fight it.
+        self._track = error >= cfg.optimise_above
+        self._arm(start, best.moves)
+        return best.moves
+
+    # -- tracking -----------------------------------------------------------------------------
+
+    def _tick_plan(self, moves: np.ndarray) -> tuple[list[np.ndarray], list[int]]:
+        """Each move's tick velocity and tick count, at <= the plan speed (as ``shooting``)."""
+        v = min(self.config.speed, self.max_speed)
+        ticks = [max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period))) for d in moves]
+        return [d / (n * self.period) for d, n in zip(moves, ticks)], ticks
+
+    def _arm(self, start: Pose, moves: np.ndarray) -> None:
+        """Remember the plan and the pose the model predicts before each of its
+        ticks (linear between the 0.5 mm substeps of its roll-out)."""
+        _, ticks = self._tick_plan(moves)
+        paths = _paths(self.model, start.as_array(), moves, self.geometry)
+        expected = []
+        for path, n in zip(paths, ticks):
+            at = np.arange(n) / n * (len(path) - 1)
+            idx = np.arange(len(path))
+            expected.append(np.column_stack([np.interp(at, idx, path[:, j]) for j in range(3)]))
+        self._expected = list(np.concatenate([*expected, paths[-1][-1:]]))
+        self._moves, self._ticks = list(moves), ticks
+
+    def _remaining(self) -> np.ndarray:
+        """The tip displacements of the plan not yet sent [m], split so that there
+        are at least ``segments`` of them (a split move follows the same path)."""
+        left = len(self._queue)
+        rest: list[np.ndarray] = []
+        for d, n in zip(reversed(self._moves), reversed(self._ticks)):
+            if left <= 0:
+                break
+            k = min(n, left)
+            rest.insert(0, d * (k / n))
+            left -= k
+        while len(rest) < self.config.segments:
+            i = int(np.argmax([np.abs(d).max() for d in rest]))
+            rest[i : i + 1] = [rest[i] / 2, rest[i] / 2]
+        return np.array(rest)
+
+    def _replan(self, pose: Pose) -> None:
+        """Replan the rest of the move from the observed ``pose``, warm-started
+        from the unmoved rest; keep moving the old plan if no replan passes."""
+        assert self._goal is not None
+        self._round_replans += 1
+        goal = self._goal
+        warm = self._remaining()
+        error = float(np.linalg.norm((goal.as_array() - pose.as_array()) * self._scale))
+        moves = plan_envelope(
+            self.model,
+            pose,
+            goal,
+            self._bounds(pose, goal),
+            len(warm),
+            self.geometry,
+            warm=warm,
+            iterations=self.config.plan_iterations,
+            shortest=False,
+            bracket=self.bracket,
+        )
+        plan = self._check(pose, goal, moves, error)
+        if plan is None:
+            return
+        self.replanned += 1
+        self._last = None  # this round teaches no bracket gain
+        self._queue.clear()
+        velocities, ticks = self._tick_plan(plan.moves)
+        for u, n in zip(velocities, ticks):
+            self._queue.extend([u] * n)
+        self._arm(pose, plan.moves)
+
+
+def _build(config: EnvelopeConfig, context: Context) -> EnvelopeController:
+    return EnvelopeController(config, context)
+
+
+ENTRY = Entry(
+    "shooting_envelope",
+    "iterative shooting (not the paper's) with theta kept between start and target and every "
+    "range kept along each plan, replanned on the estimate as the stage drifts",
+    EnvelopeConfig,
+    PathShootingStatus,
+    _build,
+)
