@@ -1,0 +1,194 @@
+"""The enveloped, tracked shooting controller (``shooting_envelope``): its
+bracket geometry, its least-distance planner, the envelope its plans keep,
+and (slow) closed-loop moves with the fiber cable and its bracket on."""
+
+import ast
+import dataclasses
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stage_twin.controllers import registry
+from stage_twin.controllers import shooting_envelope as se
+from stage_twin.controllers.base import Context
+from stage_twin.controllers.shooting import _nodes, _paths, plan_moves
+from stage_twin.controllers.shooting_path import path_bounds, path_clearance
+from stage_twin.geometry import Pose
+from stage_twin.kinematics import PhysicalModel
+from stage_twin.loop import MoveConfig, run_move
+from stage_twin.params import GEOMETRY as G
+from stage_twin.params import CableParams, ParameterError, TwinParams
+from stage_twin.plant.disturbances import BRACKET_RADIUS, bracket_point
+from stage_twin.sensing.sensors import Sensors
+
+MODEL = PhysicalModel()
+FIBER = Sensors().fiber_range()
+SOURCE = Path(se.__file__)
+
+
+def _controller(**config) -> se.EnvelopeController:
+    context = Context(MODEL, G, 20e-3, 0.01, FIBER)
+    return se.EnvelopeController(se.EnvelopeConfig(**config), context)
+
+
+def test_registered_and_imports_neither_mujoco_nor_the_plant():
+    assert "shooting_envelope" in registry.names()
+    entry = registry.entry("shooting_envelope")
+    assert entry.config_type is se.EnvelopeConfig
+    imported = set()
+    for node in ast.walk(ast.parse(SOURCE.read_text())):
+        if isinstance(node, ast.Import):
+            imported |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            imported.add(node.module or "")
+    assert not any("mujoco" in m or "plant" in m for m in imported), imported
+    code = "import sys, stage_twin.controllers.shooting_envelope; print('mujoco' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_the_bracket_is_the_twins():
+    """The same centre as ``plant.disturbances.bracket_point``, the clamp on the
+    face at (0, 0, bracket_angle), outside it below that angle and pressed in
+    beyond it; for both signs of the angle."""
+    for angle in (math.radians(11.0), math.radians(-8.0)):
+        cable = dataclasses.replace(CableParams.typical(), bracket_angle=angle)
+        b = se.Bracket.of(cable)
+        assert np.allclose(b.centre, bracket_point(cable), atol=1e-12)
+        assert b.radius == BRACKET_RADIUS
+        at = b.clearance(np.array([0.0, 0.0, angle]))
+        assert abs(at) < 1e-9
+        assert b.clearance(np.array([0.0, 0.0, 0.9 * angle])) > 0
+        assert b.clearance(np.array([0.0, 0.0, 1.1 * angle])) < 0
+
+
+def test_bracket_clearance_jacobian_equals_central_differences():
+    b = se.Bracket.of(CableParams())
+    rng = np.random.default_rng(3)
+    poses = np.array([rng.uniform(-5e-3, 5e-3, 20), rng.uniform(-5e-3, 5e-3, 20), rng.uniform(-0.2, 0.2, 20)])
+    h = np.array([1e-7, 1e-7, 1e-6])
+    fd = np.array(
+        [
+            (b.clearance(poses + h[i] * e[:, None]) - b.clearance(poses - h[i] * e[:, None])) / (2 * h[i])
+            for i, e in enumerate(np.eye(3))
+        ]
+    )
+    assert np.abs(b.clearance_jacobian(poses) - fd).max() < 1e-6
+
+
+def test_nnls_and_least_distance():
+    """``_nnls`` reaches scipy's residual; ``_least_distance`` returns a point
+    that meets every constraint, no longer than scipy's SLSQP finds, and None
+    for constraints that contradict each other."""
+    from scipy.optimize import minimize, nnls
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        m, n = int(rng.integers(3, 18)), int(rng.integers(2, 80))
+        a, b = rng.normal(size=(m, n)), rng.normal(size=m)
+        x = se._nnls(a, b, 3 * n)
+        assert np.all(x >= 0)
+        assert np.linalg.norm(a @ x - b) <= np.linalg.norm(a @ nnls(a, b)[0] - b) + 1e-10
+    for _ in range(20):
+        g_mat = rng.normal(size=(12, 5))
+        h = g_mat @ rng.normal(size=5) - rng.uniform(0, 1, 12)  # feasible by construction
+        y = se._least_distance(g_mat, h)
+        assert y is not None and np.all(g_mat @ y >= h - 1e-9)
+        ref = minimize(
+            lambda v: v @ v,
+            np.zeros(5),
+            method="SLSQP",
+            constraints=[{"type": "ineq", "fun": lambda v, g_mat=g_mat, h=h: g_mat @ v - h}],
+        )
+        assert np.linalg.norm(y) <= np.linalg.norm(ref.x) + 1e-6
+    assert se._least_distance(np.array([[1.0], [-1.0]]), np.array([1.0, 1.0])) is None  # y >= 1 and y <= -1
+
+
+@pytest.mark.parametrize("target", [(100, 100, 10), (100, 100, -10), (-700, 400, 7.5)])
+def test_plans_keep_the_envelope_the_ranges_and_the_bracket(target):
+    """From home the planner's plan ends on the target (model) with theta
+    inside [min, max] of start and target widened by twice the margin at
+    every 0.5 mm substep, every range 1 mm inside and the clamp clear of the
+    bracket; shooting's plan for +10 deg swings past the target angle."""
+    c = _controller()
+    start, goal = Pose(0.0, 0.0, 0.0), Pose.from_user(*target)
+    c.reset(goal)
+    moves = c._feasible_plan(start, goal, float(np.linalg.norm((goal.as_array()) * c._scale)))
+    assert moves is not None
+    nodes = _nodes(_paths(MODEL, start.as_array(), moves, G))
+    assert np.linalg.norm((nodes[-1] - goal.as_array()) * [1, 1, G.d_y]) < 1e-9
+    lo, hi = min(0.0, goal.theta), max(0.0, goal.theta)
+    margin = 2 * c.config.theta_margin
+    assert lo - margin <= nodes[:, 2].min() and nodes[:, 2].max() <= hi + margin
+    assert path_clearance(nodes.T, *path_bounds(G, FIBER), G).min() >= c.config.limit_margin
+    assert c.bracket is not None
+    assert c.bracket.clearance(nodes.T).min() > 0
+    if target == (100, 100, 10):
+        shoot, _ = plan_moves(MODEL, start, goal, 6, G)
+        assert _nodes(_paths(MODEL, start.as_array(), shoot, G))[:, 2].max() > goal.theta + margin
+
+
+def test_float_clearance_and_feedback():
+    """The guard's float clearance is ``path_clearance``'s; the feedback's tip
+    velocities are the weighted least-squares answer through the rate matrix."""
+    from stage_twin.kinematics import rate_matrix
+
+    c = _controller()
+    c.reset(Pose(0.0, 0.0, 0.0))
+    lo, hi = c.bounds
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        p = np.array([rng.uniform(-5e-3, 5e-3), rng.uniform(-5e-3, 5e-3), rng.uniform(-0.2, 0.2)])
+        assert abs(c._clearance(*p) - float(path_clearance(p, lo, hi, G).min())) < 1e-12
+        e = np.array([3e-6, -2e-6, 1e-5])
+        du = c._feedback(Pose(*p), p + e)
+        f = rate_matrix(MODEL, Pose(*p), G) * c._scale[:, None]
+        ref = np.linalg.lstsq(f, e * c._scale, rcond=None)[0] / c.config.track_time
+        assert np.allclose(du, ref, rtol=1e-9, atol=1e-15)
+
+
+def test_bad_config_is_refused():
+    for bad in (
+        {"theta_margin": 0.0},
+        {"track_time": -1.0},
+        {"gain_range": (2.0, 3.0)},
+        {"bracket_angle": 0.0},
+    ):
+        with pytest.raises(ParameterError, match="shooting_envelope"):
+            se.EnvelopeConfig(**bad).validate()
+
+
+CABLE = dataclasses.replace(TwinParams(), cable=CableParams.typical())
+
+
+@pytest.mark.slow
+def test_exp2_with_the_cable_keeps_theta_off_the_bracket():
+    """Exp 2 with the typical cable (5 mN preload, bracket at 11 deg), its
+    first 40 s: shooting_path is stopped as diverged (theta pulled to -5 deg);
+    shooting_envelope keeps theta within [-0.5, 11) deg, and its first plan
+    (tracked, replanned) ends within 1 mm and 1.5 deg of the target. It does
+    not settle within 120 s (docs/controller.md: the rounds near the bracket
+    stall), which this test does not claim."""
+    target = Pose.from_user(100, 100, 10)
+    old = run_move(MoveConfig(target=target, controller="shooting_path", twin=CABLE, max_time=40.0), seed=0)
+    assert old.outcome == "diverged"
+    r = run_move(MoveConfig(target=target, controller="shooting_envelope", twin=CABLE, max_time=40.0), seed=0)
+    assert r.outcome == "timeout", r.reason
+    theta = np.degrees(r.samples["theta"])
+    assert theta.min() > -0.5 and theta.max() < 11.0
+    assert r.controller_info["plans"] >= 2
+    err = r.final_true - target.as_array()
+    assert np.abs(err[:2]).max() < 1e-3 and abs(err[2]) < math.radians(1.5)
+
+
+@pytest.mark.slow
+def test_a_target_no_other_test_names():
+    """[905 um, -399 um, 4.48 deg] on the default twin: settled, within 0.15 um."""
+    target = Pose.from_user(905.0, -398.8, 4.48)
+    r = run_move(MoveConfig(target=target, controller="shooting_envelope"), seed=1)
+    assert r.outcome == "settled", r.reason
+    assert np.abs(r.final_true - target.as_array())[:2].max() < 0.15e-6
