@@ -295,7 +295,8 @@ def test_serial_process_and_dask_runs_of_a_suite_give_the_same_rows(tmp_path):
     pytest.importorskip("dask.distributed")
     suite = tiny(tmp_path)
     for ex in ("serial", "process", "dask"):
-        rc = main(["robustness", str(suite), "--out", str(tmp_path / ex), "--executor", ex, "--workers", "2"])
+        workers = [] if ex == "serial" else ["--workers", "2"]  # serial refuses --workers
+        rc = main(["robustness", str(suite), "--out", str(tmp_path / ex), "--executor", ex, *workers])
         assert rc == 1  # 1.5 s is too short to settle
     rows = {ex: strip(load_sweep(tmp_path / ex)) for ex in ("serial", "process", "dask")}
     assert len(rows["serial"]) == 16 and rows["serial"] == rows["process"] == rows["dask"]
