@@ -1,54 +1,56 @@
-"""Shooting inside a theta envelope, tracked and replanned on the estimate (not the paper's).
+"""Shooting off the cable bracket, theta in an envelope, tracked on the estimate (not the paper's).
 
 Why it exists: measured on Exp 2 ([100 um, 100 um, +10 deg]) with the fiber
 cable on (``CableParams.typical()``, bracket at 11 deg) and with
-``--profile hardware``, both earlier shooting controllers fail, for one
-reason: their plans swing theta far outside [start, target] and the twin,
-pulled by the cable, does not follow the swing the model predicts.
+``--profile hardware``, both earlier shooting controllers stop as
+``diverged`` (|e_theta| grew 5 deg past its start value, the stage near
+-5 deg): ``shooting`` after 5.6 s, ``shooting_path`` after 9.7 s. Their plans
+pass x = +2.5 to +5.8 mm on the way, and that presses the cable clamp into
+the bracket: the clamp is 15 mm from O and the bracket face is where the
+clamp is at (0, 0, 11 deg), 2.86 mm away in +x at home, so a translation
+meets it as surely as a rotation does. In contact the bracket's 3000 N/m
+takes over the passive degree of freedom (0.5 mm of tip travel moving +x
+at (2.5, 3.0 mm, -0.4 deg): theta -0.434 deg on the twin, -0.068 deg on the
+model), and the plans, moved open loop, follow it the wrong way.
 
-* ``shooting``'s plan turns the stage the wrong way first; with the cable the
-  twin turns further than the model says, to -5 deg after 5.6 s, where the
-  loop stops the move as ``diverged`` (|e_theta| grew 5 deg past its start
-  value). On the nominal twin the same plan overshoots to 14 deg (past the
-  11 deg bracket).
-* ``shooting_path``'s least-travel plan dips to -1.2 deg on its model and to
-  -2.1 deg on the nominal twin (it then overshoots to 11.3 deg); with the
-  cable (or the hardware profile) the dip reaches -5 deg after 9.7 s: the
-  same ``diverged`` stop. Its plan is moved open loop, so nothing catches the
-  drift until the loop's guard does.
+How (the same rounds as ``shooting``: stand still, average, plan, move; the
+same guard as ``shooting_path`` near a range end):
 
-How this controller differs (it is a ``PathShootingController``: the same
-rounds of stand still, average, plan, move; the same guard near a range end):
+* **Bounds on every RK4 substep of every plan**: every range of
+  ``shooting_path.path_bounds`` ``keep_clear`` inside; theta within the
+  move's envelope [min(theta_0, theta_target) - ``theta_margin``, max(...)
+  + ``theta_margin``] (``theta_envelope``; no swing past the target angle,
+  no wrong-way turn); the clamp ``bracket_clear`` off the bracket face
+  (``Bracket``, from the cable's default routing; or half the target's
+  clearance when that is less: Exp 2's target is 0.145 mm from the face).
+  Each bound is relaxed to where a plan starts when it starts outside.
+* **A planner without SLSQP** (``plan_envelope``): sequential least-distance
+  programming on the linearised end pose (equalities) and the bounds near
+  their limits (inequalities), one non-negative least squares per step
+  (``_nnls``, Lawson and Hanson 1974), analytic Jacobians
+  (``shooting._node_jacobians``), a trust region; then a polish of the end
+  pose. 0.1-0.2 s for a first plan here, where ``shooting_path``'s SLSQP
+  plans take 0.3-3 s.
+* **Tracking on the estimate** during large plans: a feedback term takes
+  the first-order part of (predicted - observed pose) out in
+  ``track_time`` (``_feedback``), and beyond ``track_tolerance`` the rest of
+  the plan is replanned from the observed pose, warm-started from the
+  unmoved rest (the nearby local solution, not another one).
+* **Corrections** move ``shooting``'s plan when it keeps the bounds, else
+  the enveloped plan; the learned bracket gain's size is held in
+  ``gain_range``; an aimed goal with no plan falls back to the target.
 
-* **A theta envelope on every substep of every plan**: theta stays within
-  [min(theta_0, theta_goal) - ``theta_margin``, max(...) + ``theta_margin``]
-  (theta_0 where the plan starts), i.e. the plan never swings past the target
-  angle toward a bracket nor turns the wrong way by more than the margin;
-  together with every range (PZT strokes, guide travel, fiber range,
-  ``shooting_path.path_bounds``) ``keep_clear`` inside.
-* **A cheap planner** (``plan_envelope``): Gauss-Newton projection, each step
-  the least-norm solution of the linearised end-pose equations together with
-  every violated bound of every substep (one RK4 substep per 2 mm of tip
-  travel while it iterates, analytic Jacobians ``shooting._node_jacobians``),
-  from ``shooting``'s Gauss-Newton plan, then a polish of the end pose on the
-  0.5 mm substeps of the roll-out; no SLSQP (``shooting_path``'s SLSQP plans
-  take 0.3-3 s of wall time each, which is what slows its loop to 0.75x of
-  bare ``mj_step``).
-* **Tracking and replanning on the estimate**: while a plan is moved, the
-  observed pose is compared every tick with the pose the model predicts for
-  the tip displacement sent so far; when they differ by more than
-  ``track_tolerance`` (x, y and theta weighted by D_y), the rest of the plan
-  is replanned from the observed pose without stopping, warm-started from
-  the unmoved rest (so the new plan is the nearby local solution, not
-  another one). The drift the cable or the friction adds is taken out as it
-  grows, so theta stays near the planned, enveloped path.
+What it does not do (docs/controller.md): settle Exp 2 with the cable on
+within 120 s (the corrections near the bracket stall); reach targets the
+bracket covers (at +10 deg, x beyond about +0.25 mm).
 
-Chosen defaults (beyond ``PathShootingConfig``'s): theta_margin 0.25 deg
-(the 11 deg bracket is 1 deg past Exp 2's target; the tracking lets the twin
-stray ~0.15 deg from the plan before it replans); track_tolerance 0.1 mm
-(about 0.12 deg of theta at D_y; the per-tick noise of the estimate,
-0.36 um, is 300 times smaller); 8 segments for large plans, shooting's 6 for
-corrections under ``optimise_above``.
+Chosen defaults (beyond ``PathShootingConfig``'s): theta_margin 0.25 deg;
+bracket_clear 0.5 mm (the twin strays ~0.3 mm from a plan before it is
+replanned); track_tolerance 0.3 mm (about 0.36 deg of theta at D_y; the
+per-tick noise of the estimate, 0.36 um, is 1000 times smaller); track_time
+0.25 s; replan only while 10 mm of tip travel is left (nearer the end a
+replan needs a loop as large as the rest); gain_range [0.5, 2]; 8 segments
+for large plans, shooting's 6 for corrections under ``optimise_above``.
 """
 
 from __future__ import annotations
@@ -329,7 +331,7 @@ class EnvelopeConfig(PathShootingConfig):
     """Plans keep the clamp this far from the bracket face [m] (or half as far
     as the target is, when it is nearer)."""
     gain_range: tuple[float, float] = (0.5, 2.0)
-    """The learned bracket gain is held in this range (``_aim``)."""
+    """The size of the learned bracket gain is held in this range (``_aim``)."""
     track_time: float = 0.25
     """Time constant [s] in which the feedback takes out a deviation from the plan."""
     replan_above: float = 10e-3
@@ -475,17 +477,18 @@ class EnvelopeController(PathShootingController):
         return np.array([du0 * scale, du1 * scale])
 
     def _aim(self, err: np.ndarray) -> np.ndarray:
-        """``ShootingController._aim`` with the bracket gain kept in
-        [``gain_range``] and positive: measured with the cable on, the gain
-        learned from rounds near its noise (0.07 mm corrections on
-        [150 um, -80 um, 4 deg]) ran 0.84, 0.46, 0.22, then -0.81, and the next
-        aim, divided by it, was ten times the error. A gain outside the range
-        is taken as noise: the round aims at the error itself."""
+        """``ShootingController._aim`` with the size of the learned bracket gain
+        held in ``gain_range`` (its sign kept: with dry guide friction the twin
+        can answer a loop with the opposite sign, ``docs/controller.md``).
+        Measured with the cable on, the gain learned from rounds near its
+        noise (0.07 mm corrections on [150 um, -80 um, 4 deg]) ran 0.84, 0.46,
+        0.22, and the next aim, divided by it, was several times the error."""
         aim = super()._aim(err)
         lo, hi = self.config.gain_range
-        if lo <= self.bracket_gain <= hi:
+        size = abs(self.bracket_gain)
+        if lo <= size <= hi:
             return aim
-        self.bracket_gain = min(max(self.bracket_gain, lo), hi) if self.bracket_gain > 0 else 1.0
+        self.bracket_gain = math.copysign(min(max(size, lo), hi), self.bracket_gain)
         w = self._bracket
         beta = float(w @ (err * self._scale))
         wanted = beta / self.bracket_gain if abs(beta) > self.config.bracket_dead_band else 0.0
