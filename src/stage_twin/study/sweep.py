@@ -532,7 +532,8 @@ def run_sweep(
                     submit()
                     if not running:
                         break
-                    done, _ = cf.wait(running, timeout=1.0, return_when=cf.FIRST_COMPLETED)
+                    # with a poll (a cluster's worker count), wake up once a second for it
+                    done, _ = cf.wait(running, timeout=1.0 if poll else None, return_when=cf.FIRST_COMPLETED)
                     if poll:
                         poll()
                 except KeyboardInterrupt:
