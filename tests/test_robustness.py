@@ -305,6 +305,13 @@ def test_serial_process_and_dask_runs_of_a_suite_give_the_same_rows(tmp_path):
     assert board.count(" | sliding_mode | ") == 1  # one leaderboard row a controller
 
 
+def _on_cluster(suite: Path, out: Path, address: str, cwd: Path) -> subprocess.Popen:
+    """``robustness SUITE`` into ``out`` on the Dask scheduler at ``address``."""
+    return _cli(
+        "robustness", str(suite), "--out", str(out), "--executor", "dask", "--scheduler", address, cwd=cwd
+    )
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -369,18 +376,8 @@ def test_a_dask_cluster_of_processes_that_loses_a_worker_runs_every_case_once(tm
     out = tmp_path / "dask"
     run = None
     try:
-        run = _cli(
-            "robustness",
-            str(suite),
-            "--out",
-            str(out),
-            "--executor",
-            "dask",
-            "--scheduler",
-            address,
-            cwd=tmp_path,
-        )
-        time.sleep(4)  # the command is waiting on a cluster with no worker
+        run = _on_cluster(suite, out, address, tmp_path)
+        first = run.stdout.readline()  # its first line: connected, to a cluster with no worker
         workers = [_worker(address, elsewhere) for _ in range(2)]
         _wait_parts(out, 2, run)
         workers[0].kill()  # mid-run: the scheduler hands its case to the other worker
@@ -390,7 +387,7 @@ def test_a_dask_cluster_of_processes_that_loses_a_worker_runs_every_case_once(tm
             run.kill()
         _stop(*workers, scheduler)
     assert run.returncode == 1, stderr  # 1.5 s is too short to settle
-    assert "no worker" in stderr and "0 worker thread(s)" in stdout, (stdout, stderr)
+    assert "no worker" in stderr and "0 worker thread(s)" in first, (first, stdout, stderr)
     rows = load_sweep(out)
     assert sorted(r["case_id"] for r in rows) == list(range(8))
     assert strip(rows) == strip(load_sweep(tmp_path / "serial"))
@@ -408,17 +405,7 @@ def test_losing_the_scheduler_is_one_line_exit_3_and_resume_finishes_with_the_se
     out = tmp_path / "dask"
     run = None
     try:
-        run = _cli(
-            "robustness",
-            str(suite),
-            "--out",
-            str(out),
-            "--executor",
-            "dask",
-            "--scheduler",
-            address,
-            cwd=tmp_path,
-        )
+        run = _on_cluster(suite, out, address, tmp_path)
         _wait_parts(out, 1, run)
         scheduler.kill()
         _, stderr = run.communicate(timeout=120)

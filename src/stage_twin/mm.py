@@ -270,7 +270,22 @@ def _user(p: Pose) -> str:
     return f"({x:.3f} um, {y:.3f} um, {th:.4f} deg)"
 
 
-class TwinXY(XYStageDevice):
+class _OnTheStage:
+    """What the XY and angle devices share: one ``TwinStage``, busy while it moves."""
+
+    stage: TwinStage
+
+    def busy(self) -> bool:
+        return self.stage.busy()
+
+    def home(self) -> None:
+        self.stage.home()
+
+    def stop(self) -> None:
+        self.stage.stop()
+
+
+class TwinXY(_OnTheStage, XYStageDevice):
     """The sample's (x, y) [um] on the twin: a closed-loop move per set (module doc)."""
 
     def __init__(self, stage: TwinStage):
@@ -287,22 +302,13 @@ class TwinXY(XYStageDevice):
         m = self.stage.measured
         return float(m[0] * PER_M_UM), float(m[1] * PER_M_UM)
 
-    def busy(self) -> bool:
-        return self.stage.busy()
-
-    def home(self) -> None:
-        self.stage.home()
-
-    def stop(self) -> None:
-        self.stage.stop()
-
     def set_origin(self) -> None:
         raise NotImplementedError("the twin's origin is O at home; it cannot be moved")
 
     set_origin_x = set_origin_y = set_origin
 
 
-class TwinTheta(StageDevice):
+class TwinTheta(_OnTheStage, StageDevice):
     """The stage angle [deg] (Micro-Manager calls a Stage position um; here it is deg)."""
 
     def __init__(self, stage: TwinStage):
@@ -315,15 +321,6 @@ class TwinTheta(StageDevice):
 
     def get_position_um(self) -> float:
         return math.degrees(float(self.stage.measured[2]))
-
-    def busy(self) -> bool:
-        return self.stage.busy()
-
-    def home(self) -> None:
-        self.stage.home()
-
-    def stop(self) -> None:
-        self.stage.stop()
 
     def set_origin(self) -> None:
         raise NotImplementedError("the twin's angle is zero at home; it cannot be moved")
