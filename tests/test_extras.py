@@ -29,3 +29,22 @@ def test_the_core_imports_no_extra():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_the_mm_extra_works_without_the_gym_extra():
+    """``pip install -e ".[mm]"`` alone: the devices load with gymnasium absent
+    (before, ``load_devices`` imported ``stage_twin.gym`` and so gymnasium)."""
+    import pytest
+
+    pytest.importorskip("pymmcore_plus")
+    code = (
+        "import sys\n"
+        "sys.modules['gymnasium'] = None  # as if the [gym] extra were not installed\n"
+        "from pymmcore_plus.experimental.unicore import UniMMCore\n"
+        "import stage_twin.mm as mm\n"
+        "core = UniMMCore()\n"
+        "mm.load_devices(core, plant='kinematic')\n"
+        "print(core.getXYStageDevice() != '')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip().endswith("True"), (out.stdout, out.stderr[-800:])

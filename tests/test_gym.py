@@ -120,6 +120,9 @@ def test_bad_input_is_refused_and_the_env_stays_usable():
         env.reset(options={"speed": 1})
     with pytest.raises(ParameterError, match=r"cable\.nonsense|parameter"):
         env.reset(options={"params": {"cable.nonsense": 1.0}})
+    for bad in ("abc", [1]):
+        with pytest.raises(ParameterError, match=r"max_time = .* must be a number of seconds"):
+            env.reset(options={"max_time": bad})
     with pytest.raises(ValueError, match="two finite numbers"):
         env.step([math.nan, 0.0])
     with pytest.raises(ValueError, match="two finite numbers"):

@@ -581,3 +581,42 @@ def test_a_tour_through_mcs_visits_its_cores(server, tmp_path, capsys):
     assert main(["tour", str(toml), "--plant", url, "--out", str(tmp_path / "out")]) == 0
     out = capsys.readouterr().out
     assert f"plant {url}" in out and "2/2 cores settled" in out
+
+
+TARGET = ("--target", "-100", "100", "0")
+
+
+def test_a_server_that_hangs_up_in_the_set_up_is_one_line_exit_2():
+    """A server that answers XV as the twin does and then closes the connection:
+    the command says so in one line, exit 2, no traceback (before: MCSError, exit 1)."""
+    import socket as socket_module
+    import subprocess
+    import sys
+    import threading
+
+    listener = socket_module.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    port = listener.getsockname()[1]
+
+    def serve_once():
+        conn, _ = listener.accept()
+        with conn:
+            conn.recv(100)  # :XV
+            conn.sendall(b":XV1\n")
+            conn.recv(100)  # :XCLK, then hang up
+
+    thread = threading.Thread(target=serve_once, daemon=True)
+    thread.start()
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "stage_twin", "move", "--plant", f"mcs://127.0.0.1:{port}", *TARGET],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        listener.close()
+    assert run.returncode == 2, (run.stdout, run.stderr)
+    assert "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert f"mcs://127.0.0.1:{port}" in run.stderr

@@ -61,7 +61,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Generator, Mapping, Sequence
+from collections.abc import Generator, Mapping
 from typing import Any
 
 import gymnasium
@@ -71,8 +71,8 @@ from gymnasium import spaces
 from .controllers import registry
 from .controllers.base import Context, Controller
 from .geometry import Pose, check_reachable
-from .loop import EXTERNAL, MoveConfig, MoveResult, Tick, _jittered_start, _rig, ticks
-from .params import ParameterError, TwinParams, parse_value
+from .loop import EXTERNAL, MoveConfig, MoveResult, Tick, _close, _jittered_start, _rig, ticks
+from .params import ParameterError, TwinParams, param_overrides
 from .units import PER_M_MM
 
 __all__ = ["ENV_IDS", "ControllerPolicy", "StageTwinEnv", "register"]
@@ -97,23 +97,6 @@ def _pose_option(value: Any, name: str) -> Pose:
     except (TypeError, ValueError):
         raise ParameterError(f"{name} = {value!r} must be [x_um, y_um, theta_deg]") from None
     return Pose.from_user(x, y, th)
-
-
-def _overrides(value: Any) -> dict[str, Any]:
-    """``params`` as {name: value}: a mapping, or --param-style "group.field=V" strings."""
-    if value is None:
-        return {}
-    if isinstance(value, Mapping):
-        return dict(value)
-    if isinstance(value, str) or not isinstance(value, Sequence):
-        raise ParameterError(f"params = {value!r} must be a dict or a list of 'group.field=value'")
-    out: dict[str, Any] = {}
-    for text in value:
-        name, sep, v = str(text).partition("=")
-        if not sep or not name.strip() or not v.strip():
-            raise ParameterError(f"params entry {text!r} must look like group.field=value")
-        out[name.strip()] = parse_value(v)
-    return out
 
 
 class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
@@ -147,7 +130,7 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise ParameterError(f"success_bonus = {success_bonus} must be a finite number")
         self.render_mode, self.render_view, self.render_size = render_mode, render_view, int(render_size)
         self.profile = profile
-        self.base_params = _overrides(params)
+        self.base_params = param_overrides(params)
         twin = twin_params(profile, self.base_params)
         self.target_range = tuple(float(v) for v in target_range)
         self.weights = (float(weights[0]), float(weights[1]))
@@ -186,7 +169,7 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         base = self._base
         twin = base.twin
         if "profile" in options or "params" in options:
-            overrides = {**self.base_params, **_overrides(options.get("params"))}
+            overrides = {**self.base_params, **param_overrides(options.get("params"))}
             twin = twin_params(options.get("profile", self.profile), overrides)
         start = _pose_option(options["start"], "start") if "start" in options else base.start
         check_reachable(start, twin.geometry, margin=base.limit_margin, what="start")
@@ -194,7 +177,11 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             target = _pose_option(options["target"], "target")
         else:
             target = self._draw_target(start, twin)
-        max_time = float(options.get("max_time", base.max_time))
+        try:
+            max_time = float(options.get("max_time", base.max_time))
+        except (TypeError, ValueError):
+            given = options.get("max_time")
+            raise ParameterError(f"max_time = {given!r} must be a number of seconds") from None
         config = MoveConfig(
             target=target, start=start, model=base.model, plant=base.plant, twin=twin, max_time=max_time
         )
@@ -222,6 +209,7 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         run_seed = seed if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         if run_seed < 0:
             raise ParameterError(f"seed = {run_seed} must be >= 0")
+        self._let_go()  # the last episode's plant: a connection (mcs://) serves one client
         rig = _rig(config, run_seed)
         start = _jittered_start(config, rig)
         steps = ticks(config, run_seed, rig, EXTERNAL, None, time.perf_counter(), start)
@@ -232,8 +220,6 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             raise ParameterError(
                 f"start {start.to_user()} ends the move before it begins: {reason}"
             ) from None
-        if self._steps is not None:
-            self._steps.close()
         self.config, self.seed_used, self._rig, self._steps, self.result = config, run_seed, rig, steps, None
         self.max_speed, self._period = config.twin.servo.max_speed, config.twin.control_period
         self._last = (start.x, start.y, start.theta)
@@ -359,10 +345,17 @@ class StageTwinEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         renderer.update_scene(data, camera=cam)
         return renderer.render()
 
-    def close(self) -> None:
+    def _let_go(self) -> None:
+        """End the running episode's tick loop and close its plant."""
         if self._steps is not None:
             self._steps.close()
             self._steps = None
+        if self._rig is not None:
+            _close(self._rig.plant)
+            self._rig = None
+
+    def close(self) -> None:
+        self._let_go()
         if self._scope is not None:
             self._scope.close()
             self._scope = None

@@ -81,7 +81,7 @@ from .controllers import registry
 from .controllers.base import Context
 from .geometry import Pose, check_reachable
 from .loop import MoveConfig, MoveResult, Tick, _jittered_start, _rig, make_plant, ticks
-from .params import ParameterError
+from .params import ParameterError, param_overrides
 from .plant.base import SimulationError
 from .sensing.sensors import SensorRangeError
 from .units import M_PER_UM, PER_M_UM
@@ -536,7 +536,6 @@ def load_devices(
     ``profile``/``params``: the twin's parameters (``--profile``, ``--param``-style
     overrides); ``tour``: a tour TOML whose cores are put on the slide
     (``study.tour``). A bad argument is a ParameterError and nothing is loaded."""
-    from .gym import _overrides
     from .study.experiments import twin_params
 
     registry.entry(controller)
@@ -554,7 +553,7 @@ def load_devices(
         target=Pose(0.0, 0.0, 0.0),
         controller=controller,
         plant=plant,
-        twin=twin_params(profile, _overrides(params)),
+        twin=twin_params(profile, param_overrides(params)),
         max_time=max_time,
     ).validate()
     make: Any = make_plant

@@ -12,7 +12,9 @@ import dataclasses
 import functools
 import math
 import numbers
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 __all__ = [
     "CONES",
@@ -32,6 +34,7 @@ __all__ = [
     "StickSlipParams",
     "TwinParams",
     "overridable",
+    "param_overrides",
     "parse_value",
     "with_overrides",
 ]
@@ -811,3 +814,21 @@ def with_overrides(twin: TwinParams, overrides: dict[str, object]) -> TwinParams
             value = float(value)
         twin = dataclasses.replace(twin, **{group: dataclasses.replace(sub, **{fname: value})})
     return twin.validate()
+
+
+def param_overrides(value: Any) -> dict[str, Any]:
+    """``params`` of the Python adapters (``stage_twin.gym``, ``stage_twin.mm``) as
+    {name: value}: a mapping, or --param-style "group.field=V" strings."""
+    if value is None:
+        return {}
+    if isinstance(value, Mapping):
+        return dict(value)
+    if isinstance(value, str) or not isinstance(value, Sequence):
+        raise ParameterError(f"params = {value!r} must be a dict or a list of 'group.field=value'")
+    out: dict[str, Any] = {}
+    for text in value:
+        name, sep, v = str(text).partition("=")
+        if not sep or not name.strip() or not v.strip():
+            raise ParameterError(f"params entry {text!r} must look like group.field=value")
+        out[name.strip()] = parse_value(v)
+    return out

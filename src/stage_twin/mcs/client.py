@@ -136,50 +136,56 @@ class MCSPlant:
         self.url = url
         self._seed = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         host, port = parse_url(url)
-        deadline = time.monotonic() + BUSY_WAIT
-        while True:
-            self.conn = connection if connection is not None else MCSConnection(host, port)
-            first = self.conn.query("XV")[0]
-            if first != "E-1,157" or connection is not None or time.monotonic() > deadline:
-                break
-            self.conn.close()  # busy with another client: wait for it (BUSY_WAIT)
-            time.sleep(0.05)
-        if first == "E-1,157":
-            self.conn.close()
-            raise ParameterError(f"{url}: the server refused: it is serving another client")
-        if first != "XV1":
-            self.conn.close()
-            raise ParameterError(
-                f"{url} answers XV with {first!r}: an MCS without the twin's extensions; "
-                "the fiber-optic sensor is read by a DAQ that mcs:// cannot reach (docs/hardware.md)"
-            )
-        clock, n, *_ = (*_values(self.conn.query("XCLK")[0], "XCLK"), "", "")
-        period_us = round(params.control_period * 1e6)
-        if n != str(period_us):
-            self.conn.close()
-            raise ParameterError(
-                f"{url}: the server's control period is {n} us, this run's {period_us} us "
-                "(give both the same --param control_period)"
-            )
-        self.lockstep = clock == "0"
-        channels = _values(self.conn.query("GNC")[0], "N")
-        if not channels or not channels[0].isdigit() or int(channels[0]) < 2:
-            self.conn.close()
-            raise ParameterError(f"{url}: the MCS has {channels} channels, the stage needs 2")
-        for answer in self.conn.query("SCM0", "SCLS0,0", "SCLS1,0", "SCLA0,0", "SCLA1,0"):
-            _ack(answer, "set-up (SCM, SCLS, SCLA)")
-        lo, hi = params.geometry.pzt_range
-        self._stroke = (math.ceil(lo / NM), math.floor(hi / NM))
-        self._set = [0.0, 0.0]
-        """The set-points this client has commanded [m], before rounding."""
-        self._truth: TruthSample | None = None
-        """This tick's ground truth (None once stepped)."""
-        self._last: TruthSample | None = None
-        self._readings: tuple[int, int, list[str]] | None = None
-        self._time = 0.0
-        self._next_tick = time.monotonic()
-        self._refresh()
-        self._set = list(self._setpoints)
+        self.conn: Any = None
+        try:
+            deadline = time.monotonic() + BUSY_WAIT
+            while True:
+                self.conn = connection if connection is not None else MCSConnection(host, port)
+                first = self.conn.query("XV")[0]
+                if first != "E-1,157" or connection is not None or time.monotonic() > deadline:
+                    break
+                self.conn.close()  # busy with another client: wait for it (BUSY_WAIT)
+                time.sleep(0.05)
+            if first == "E-1,157":
+                self.conn.close()
+                raise ParameterError(f"{url}: the server refused: it is serving another client")
+            if first != "XV1":
+                self.conn.close()
+                raise ParameterError(
+                    f"{url} answers XV with {first!r}: an MCS without the twin's extensions; "
+                    "the fiber-optic sensor is read by a DAQ that mcs:// cannot reach (docs/hardware.md)"
+                )
+            clock, n, *_ = (*_values(self.conn.query("XCLK")[0], "XCLK"), "", "")
+            period_us = round(params.control_period * 1e6)
+            if n != str(period_us):
+                self.conn.close()
+                raise ParameterError(
+                    f"{url}: the server's control period is {n} us, this run's {period_us} us "
+                    "(give both the same --param control_period)"
+                )
+            self.lockstep = clock == "0"
+            channels = _values(self.conn.query("GNC")[0], "N")
+            if not channels or not channels[0].isdigit() or int(channels[0]) < 2:
+                self.conn.close()
+                raise ParameterError(f"{url}: the MCS has {channels} channels, the stage needs 2")
+            for answer in self.conn.query("SCM0", "SCLS0,0", "SCLS1,0", "SCLA0,0", "SCLA1,0"):
+                _ack(answer, "set-up (SCM, SCLS, SCLA)")
+            lo, hi = params.geometry.pzt_range
+            self._stroke = (math.ceil(lo / NM), math.floor(hi / NM))
+            self._set = [0.0, 0.0]
+            """The set-points this client has commanded [m], before rounding."""
+            self._truth: TruthSample | None = None
+            """This tick's ground truth (None once stepped)."""
+            self._last: TruthSample | None = None
+            self._readings: tuple[int, int, list[str]] | None = None
+            self._time = 0.0
+            self._next_tick = time.monotonic()
+            self._refresh()
+            self._set = list(self._setpoints)
+        except MCSError as exc:  # the server went away or answered garbage during the set-up
+            if self.conn is not None:
+                self.conn.close()
+            raise ParameterError(f"{url}: {exc}") from None
 
     # -- Plant ------------------------------------------------------------------------
     @property
