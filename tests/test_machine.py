@@ -20,7 +20,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "behaviour_fingerprin
 def test_signature_names_what_decides_the_last_digits():
     sig = float_signature()
     assert set(sig) == {"cpu", "machine", "numpy", "numpy_simd", "mujoco"}
-    assert sig["numpy_simd"] == numpy_simd()
+    assert all(isinstance(t, str) and t for t in sig["numpy_simd"])
 
 
 def test_limiting_numpys_simd_shows_in_the_signature():

@@ -25,7 +25,10 @@ def cpu_model() -> str:
 
 def numpy_simd() -> list[str]:
     """numpy's run-time SIMD targets in use beyond its baseline (``np.show_runtime``'s "found")."""
-    um = importlib.import_module("numpy._core._multiarray_umath")  # private, hence no stubs
+    try:  # private, hence no stubs; numpy._core from numpy 2.0, numpy.core before
+        um = importlib.import_module("numpy._core._multiarray_umath")
+    except ImportError:
+        um = importlib.import_module("numpy.core._multiarray_umath")
     return [t for t in um.__cpu_dispatch__ if um.__cpu_features__.get(t)]
 
 
