@@ -4,7 +4,7 @@ inputs that are not regular files, and turns crafted input (deep nesting,
 long or non-UTF-8 names, odd numbers) into the one-line exit 2. Long tours
 plan in about a second (PyVRP beyond the exact order's reach).
 
-Helpers as in ``test_reliability.py`` (``box``: its sandbox; ``idle``: its no_work)."""
+Fixtures and helpers from ``test_reliability.py`` (``sandbox``, ``no_work``, ``run``, ``assert_refused``)."""
 
 from __future__ import annotations
 
@@ -20,32 +20,13 @@ import numpy as np
 import pytest
 import test_reliability as rel
 from test_reliability import ROOT, assert_refused, run
+from test_reliability import no_work as no_work  # the fixtures: work fails the test
+from test_reliability import sandbox as sandbox  # an empty working folder that must stay empty
 
 from stage_twin.params import ParameterError
 from stage_twin.study import sweep, tour
 
 EXP = ["experiment", "exp1", "--max-time", "1.5"]
-
-
-@pytest.fixture
-def box(tmp_path, monkeypatch):
-    """An empty working folder that must stay empty (``test_reliability.Sandbox``)."""
-    sandbox = rel.Sandbox(tmp_path)
-    monkeypatch.chdir(sandbox.cwd)
-    yield sandbox
-    sandbox.check_untouched()
-
-
-@pytest.fixture
-def idle(monkeypatch):
-    """Every entry point of real work fails the test (``test_reliability.no_work``)."""
-    for module, name in [
-        (rel.experiments, "run_move"),
-        (rel.experiments, "run_fig7"),
-        (rel.stage_twin.loop, "run_move"),
-        (rel.stage_twin.study.tour, "run_tour"),
-    ]:
-        monkeypatch.setattr(module, name, rel._no_work)
 
 
 # -- caps on cases and trials ---------------------------------------------------------------
@@ -68,13 +49,13 @@ def _grid_toml(path: Path, params: int, values: int, extra: str = "") -> Path:
     return path
 
 
-def test_a_sweep_of_ten_million_cases_is_refused_at_once(box, idle, capsys):
-    path = _grid_toml(box.root / "big.toml", 7, 10)
+def test_a_sweep_of_ten_million_cases_is_refused_at_once(sandbox, no_work, capsys):
+    path = _grid_toml(sandbox.root / "big.toml", 7, 10)
     t = time.process_time()
-    rc, out, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+    rc, out, err = run(["sweep", str(path), "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, "10000000 cases", "cap of 10000", "--max-cases")
     assert out == "" and time.process_time() - t < 30  # no 10^7 cases built first
-    assert not (box.root / "o").exists()
+    assert not (sandbox.root / "o").exists()
 
 
 @pytest.mark.parametrize(
@@ -84,35 +65,35 @@ def test_a_sweep_of_ten_million_cases_is_refused_at_once(box, idle, capsys):
         ("samples = 1000000000\n[random]\n'friction.guide_force' = [0.0, 0.01]", "1000000000 samples"),
     ],
 )
-def test_huge_trials_or_samples_in_a_sweep_file_are_refused(extra, needle, box, idle, capsys):
+def test_huge_trials_or_samples_in_a_sweep_file_are_refused(extra, needle, sandbox, no_work, capsys):
     body = f'name = "big"\nexperiments = ["exp1"]\n{extra}\n'
-    path = box.root / "big.toml"
+    path = sandbox.root / "big.toml"
     path.write_text(body)
-    rc, out, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+    rc, out, err = run(["sweep", str(path), "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, needle, "cap of 10000")
     assert out == ""
 
 
-def test_the_case_cap_is_raised_by_its_flag(box, idle, capsys, monkeypatch):
-    path = _grid_toml(box.root / "g.toml", 2, 101)  # 10201 cases
-    rc, _, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+def test_the_case_cap_is_raised_by_its_flag(sandbox, no_work, capsys, monkeypatch):
+    path = _grid_toml(sandbox.root / "g.toml", 2, 101)  # 10201 cases
+    rc, _, err = run(["sweep", str(path), "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, "10201 cases")
     monkeypatch.setattr(sweep, "run_sweep", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     argv = ["sweep", str(path), "--max-cases", "20000", "--executor", "serial", "--no-maps"]
-    rc, out, err = run([*argv, "--out", str(box.root / "o")], capsys)
+    rc, out, err = run([*argv, "--out", str(sandbox.root / "o")], capsys)
     assert rc == 130 and "10201 case(s)" in out  # accepted, and then (here) interrupted
     assert sweep.count_cases(sweep.load_sweep_spec(path, max_cases=20000)) == 10201
 
 
-def test_an_experiment_of_a_hundred_million_trials_is_refused_before_its_header(box, idle, capsys):
-    rc, out, err = run([*EXP, "--trials", "100000000", "--out", str(box.root / "o")], capsys)
+def test_an_experiment_of_a_hundred_million_trials_is_refused_before_its_header(sandbox, no_work, capsys):
+    rc, out, err = run([*EXP, "--trials", "100000000", "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, "--trials 100000000", "cap of 1000", "--max-trials")
-    assert out == "" and not (box.root / "o").exists()
-    rc, _, err = run(["reproduce", "table2", "--trials", "5000", "--out", str(box.root / "o")], capsys)
+    assert out == "" and not (sandbox.root / "o").exists()
+    rc, _, err = run(["reproduce", "table2", "--trials", "5000", "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, "--trials 5000", "cap of 1000")
 
 
-def test_the_trial_cap_is_raised_by_its_flag(box, capsys, monkeypatch):
+def test_the_trial_cap_is_raised_by_its_flag(sandbox, capsys, monkeypatch):
     import stage_twin.cli as cli
     import stage_twin.study.experiments as experiments
 
@@ -124,7 +105,7 @@ def test_the_trial_cap_is_raised_by_its_flag(box, capsys, monkeypatch):
 
     monkeypatch.setattr(cli, "_run_named", ran)
     monkeypatch.setattr(experiments, "format_table2", lambda summaries: "")
-    argv = [*EXP, "--trials", "1500", "--max-trials", "2000", "--out", str(box.root / "o")]
+    argv = [*EXP, "--trials", "1500", "--max-trials", "2000", "--out", str(sandbox.root / "o")]
     assert run(argv, capsys)[0] == 0
     assert seen == [1500]
 
@@ -133,8 +114,8 @@ def test_the_trial_cap_is_raised_by_its_flag(box, capsys, monkeypatch):
 
 
 @pytest.mark.parametrize("command", ["sweep", "tour"])
-def test_a_fifo_as_toml_is_refused_without_waiting(command, box, idle, capsys):
-    fifo = box.root / "f.toml"
+def test_a_fifo_as_toml_is_refused_without_waiting(command, sandbox, no_work, capsys):
+    fifo = sandbox.root / "f.toml"
     os.mkfifo(fifo)
     result: dict = {}
     worker = threading.Thread(target=lambda: result.update(r=run([command, str(fifo)], capsys)), daemon=True)
@@ -150,18 +131,18 @@ def test_a_fifo_as_toml_is_refused_without_waiting(command, box, idle, capsys):
 
 
 @pytest.mark.parametrize("command", ["sweep", "tour"])
-def test_a_toml_linked_to_dev_zero_is_refused(command, box, idle, capsys):
-    link = box.root / "z.toml"
+def test_a_toml_linked_to_dev_zero_is_refused(command, sandbox, no_work, capsys):
+    link = sandbox.root / "z.toml"
     link.symlink_to("/dev/zero")
     rc, _, err = run([command, str(link)], capsys)
     assert_refused(rc, err, str(link), "is a device or socket, not a regular file")
 
 
-def test_an_oversized_toml_is_refused_without_reading_it_all(box, idle, capsys, monkeypatch):
+def test_an_oversized_toml_is_refused_without_reading_it_all(sandbox, no_work, capsys, monkeypatch):
     import stage_twin.files as files
 
     monkeypatch.setattr(files, "MAX_INPUT_BYTES", 1000)
-    path = box.root / "long.toml"
+    path = sandbox.root / "long.toml"
     path.write_text('name = "x"\n' + "# padding\n" * 200)
     rc, _, err = run(["sweep", str(path)], capsys)
     assert_refused(rc, err, str(path), "larger than 1000 bytes")
@@ -274,10 +255,10 @@ def _nested(depth: int) -> str:
 
 @pytest.mark.parametrize("depth", [100, 20_000, 100_000])
 @pytest.mark.parametrize("command", ["sweep", "tour"])
-def test_a_deeply_nested_toml_is_one_line(command, depth, box, idle, capsys):
-    path = box.root / "deep.toml"
+def test_a_deeply_nested_toml_is_one_line(command, depth, sandbox, no_work, capsys):
+    path = sandbox.root / "deep.toml"
     path.write_text(_nested(depth) + "\n")
-    rc, _, err = run([command, str(path), "--out", str(box.root / "o")], capsys)
+    rc, _, err = run([command, str(path), "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, str(path), "more than 32 deep")
 
 
@@ -297,34 +278,36 @@ LONG = "a" * 300  # over NAME_MAX (255 bytes) of every common file system
     ],
     ids=["experiment", "mismatch", "reproduce", "sweep", "save", "sweep-plot", "tour"],
 )
-def test_a_name_too_long_is_one_line_before_any_work(argv, box, idle, capsys):
-    argv = [a.replace("ROOT", str(box.root)).replace("LONG", LONG) for a in argv]
+def test_a_name_too_long_is_one_line_before_any_work(argv, sandbox, no_work, capsys):
+    argv = [a.replace("ROOT", str(sandbox.root)).replace("LONG", LONG) for a in argv]
     rc, out, err = run(argv, capsys)
     assert_refused(rc, err, "File name too long")
     assert out == ""
 
 
 @pytest.mark.parametrize("flag", ["--out", "--save"])
-def test_a_path_that_is_not_utf8_is_refused_before_the_first_trial(flag, box, idle, capsys):
+def test_a_path_that_is_not_utf8_is_refused_before_the_first_trial(flag, sandbox, no_work, capsys):
     """Bytes 0xff in a command-line path (Python reads them as the surrogate
     U+DCFF): the Parquet and CSV writers would fail after the trial ran."""
-    bad = str(box.root) + "/caf\udcff"
-    argv = [*EXP, "--trials", "1", flag, bad] + ([] if flag == "--out" else ["--out", str(box.root / "o")])
+    bad = str(sandbox.root) + "/caf\udcff"
+    argv = [*EXP, "--trials", "1", flag, bad] + (
+        [] if flag == "--out" else ["--out", str(sandbox.root / "o")]
+    )
     rc, out, err = run(argv, capsys)
     assert_refused(rc, err, flag, "caf\\udcff", "is not UTF-8")
-    assert out == "" and not any(box.root.glob("caf*"))
+    assert out == "" and not any(sandbox.root.glob("caf*"))
 
 
-def test_a_newline_in_a_path_is_shown_escaped(box, idle, capsys):
-    rc, _, err = run([*EXP, "--out", str(box.root / "two\nlines")], capsys)
+def test_a_newline_in_a_path_is_shown_escaped(sandbox, no_work, capsys):
+    rc, _, err = run([*EXP, "--out", str(sandbox.root / "two\nlines")], capsys)
     assert_refused(rc, err, "two\\nlines", "control character")
 
 
 @pytest.mark.parametrize("name", ['"a\\u001b[31mred"', '"new\\nline"', '"tab\\there"'])
-def test_a_sweep_name_with_control_characters_is_refused(name, box, idle, capsys):
-    path = box.root / "s.toml"
+def test_a_sweep_name_with_control_characters_is_refused(name, sandbox, no_work, capsys):
+    path = sandbox.root / "s.toml"
     path.write_text(f'name = {name}\nexperiments = ["exp1"]\n')
-    rc, _, err = run(["sweep", str(path), "--out", str(box.root / "o")], capsys)
+    rc, _, err = run(["sweep", str(path), "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, "holds a control character")
     assert "\x1b" not in err
 
@@ -449,10 +432,10 @@ def test_a_negative_infinity_is_refused_as_a_value_not_taken_for_a_flag(value, n
         ("samples = 2\n[random]\n'friction.stage_base_mu' = [false, true]", "must be [low, high]"),
     ],
 )
-def test_a_sweep_file_is_refused_before_its_header(body, needle, box, idle, capsys):
-    path = box.root / "s.toml"
+def test_a_sweep_file_is_refused_before_its_header(body, needle, sandbox, no_work, capsys):
+    path = sandbox.root / "s.toml"
     path.write_text(f'name = "s"\nexperiments = ["exp1"]\n{body}\n')
-    out_dir = box.root / "o"
+    out_dir = sandbox.root / "o"
     rc, out, err = run(["sweep", str(path), "--out", str(out_dir)], capsys)
     assert_refused(rc, err, needle)
     assert out == "" and not (out_dir / "sweep.json").exists()  # nothing blocks the corrected file
@@ -460,7 +443,7 @@ def test_a_sweep_file_is_refused_before_its_header(body, needle, box, idle, caps
 
 @pytest.mark.parametrize("value", ["16.0", "1e1"])
 @pytest.mark.parametrize("command", ["move", "sweep"])
-def test_a_float_for_a_whole_number_parameter_is_refused(command, value, box, idle, capsys):
+def test_a_float_for_a_whole_number_parameter_is_refused(command, value, sandbox, no_work, capsys):
     head = ["move", "--target", "10", "10", "0"] if command == "move" else ["sweep", "exp1", "--out", "o"]
     rc, _, err = run([*head, "--param", f"sensors.adc_bits={value}"], capsys)
     assert_refused(rc, err, f"sensors.adc_bits = {value} must be a whole number")
@@ -478,9 +461,9 @@ def test_a_tour_name_with_a_newline_is_refused(tmp_path):
         tour.load_tour(path)
 
 
-def test_workers_with_the_serial_executor_is_refused(box, idle, capsys):
+def test_workers_with_the_serial_executor_is_refused(sandbox, no_work, capsys):
     argv = ["sweep", "exp1", "--param", "servo.kp=1e5", "--executor", "serial", "--workers", "4"]
-    rc, out, err = run([*argv, "--out", str(box.root / "o")], capsys)
+    rc, out, err = run([*argv, "--out", str(sandbox.root / "o")], capsys)
     assert_refused(rc, err, "--workers goes with --executor process or dask")
     assert out == ""
 
@@ -495,8 +478,8 @@ def test_an_option_given_twice_is_refused(flag, capsys):
 
 
 @pytest.mark.parametrize("name", ["summary.json", "trials.csv", "cores.csv"])
-def test_a_sweep_into_another_commands_results_is_refused(name, box, idle, capsys):
-    out_dir = box.root / "exp1"
+def test_a_sweep_into_another_commands_results_is_refused(name, sandbox, no_work, capsys):
+    out_dir = sandbox.root / "exp1"
     out_dir.mkdir()
     (out_dir / name).write_text("{}")
     rc, out, err = run(["sweep", "exp1", "--param", "servo.kp=1e5", "--out", str(out_dir)], capsys)
@@ -504,8 +487,8 @@ def test_a_sweep_into_another_commands_results_is_refused(name, box, idle, capsy
     assert out == "" and not (out_dir / "sweep.json").exists()
 
 
-def test_a_busy_sweep_folder_is_refused_before_the_header(box, idle, capsys):
-    out_dir = box.root / "o"
+def test_a_busy_sweep_folder_is_refused_before_the_header(sandbox, no_work, capsys):
+    out_dir = sandbox.root / "o"
     out_dir.mkdir()
     (out_dir / ".lock").write_text(str(os.getpid()))  # a live process holds it
     rc, out, err = run(["sweep", "exp1", "--param", "servo.kp=1e5", "--out", str(out_dir)], capsys)
@@ -591,7 +574,7 @@ def test_max_time_just_over_an_hour_says_how_much(capsys):
     assert_refused(rc, err, "3600.0000000000005 s must be", "at most 3600 s")
 
 
-def test_summary_json_records_the_seed(box, capsys, monkeypatch):
+def test_summary_json_records_the_seed(sandbox, capsys, monkeypatch):
     import json
 
     from stage_twin.geometry import Pose
@@ -615,13 +598,13 @@ def test_summary_json_records_the_seed(box, capsys, monkeypatch):
         "--workers",
         "1",
         "--out",
-        str(box.root / "r"),
+        str(sandbox.root / "r"),
     ]
     run(argv, capsys)
-    assert json.loads((box.root / "r" / "fig7" / "summary.json").read_text())["seed"] == 42
+    assert json.loads((sandbox.root / "r" / "fig7" / "summary.json").read_text())["seed"] == 42
 
 
-def test_connect_to_no_viewer_is_refused_before_the_run(box, idle, capsys):
+def test_connect_to_no_viewer_is_refused_before_the_run(sandbox, no_work, capsys):
     import socket
 
     with socket.socket() as s:
