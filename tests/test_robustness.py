@@ -305,6 +305,18 @@ def test_serial_process_and_dask_runs_of_a_suite_give_the_same_rows(tmp_path):
     assert board.count(" | sliding_mode | ") == 1  # one leaderboard row a controller
 
 
+def _serial_run_and_a_scheduler(tmp_path: Path) -> tuple[Path, Path, subprocess.Popen, str]:
+    """The tiny suite run serially (its rows to compare with), and a `dask scheduler`
+    started in another folder: (suite, that folder, the scheduler, its address)."""
+    pytest.importorskip("dask.distributed")
+    suite = tiny(tmp_path, controllers='["sliding_mode"]')
+    assert main(["robustness", str(suite), "--out", str(tmp_path / "serial"), "--executor", "serial"]) == 1
+    elsewhere = tmp_path / "cluster"
+    elsewhere.mkdir()
+    scheduler, address = _scheduler(elsewhere)
+    return suite, elsewhere, scheduler, address
+
+
 def _on_cluster(suite: Path, out: Path, address: str, cwd: Path) -> subprocess.Popen:
     """``robustness SUITE`` into ``out`` on the Dask scheduler at ``address``."""
     return _cli(
@@ -366,12 +378,7 @@ def test_a_dask_cluster_of_processes_that_loses_a_worker_runs_every_case_once(tm
     """`dask scheduler` and two `dask worker` processes started from another folder, as a
     user starts them: the command warns while there is no worker, then one worker is
     killed mid-run; every case ends once, with the rows of a serial run."""
-    pytest.importorskip("dask.distributed")
-    suite = tiny(tmp_path, controllers='["sliding_mode"]')
-    assert main(["robustness", str(suite), "--out", str(tmp_path / "serial"), "--executor", "serial"]) == 1
-    elsewhere = tmp_path / "cluster"
-    elsewhere.mkdir()
-    scheduler, address = _scheduler(elsewhere)
+    suite, elsewhere, scheduler, address = _serial_run_and_a_scheduler(tmp_path)
     workers: list[subprocess.Popen] = []
     out = tmp_path / "dask"
     run = None
@@ -395,12 +402,7 @@ def test_a_dask_cluster_of_processes_that_loses_a_worker_runs_every_case_once(tm
 
 @pytest.mark.slow
 def test_losing_the_scheduler_is_one_line_exit_3_and_resume_finishes_with_the_serial_rows(tmp_path):
-    pytest.importorskip("dask.distributed")
-    suite = tiny(tmp_path, controllers='["sliding_mode"]')
-    assert main(["robustness", str(suite), "--out", str(tmp_path / "serial"), "--executor", "serial"]) == 1
-    elsewhere = tmp_path / "cluster"
-    elsewhere.mkdir()
-    scheduler, address = _scheduler(elsewhere)
+    suite, elsewhere, scheduler, address = _serial_run_and_a_scheduler(tmp_path)
     worker = _worker(address, elsewhere)
     out = tmp_path / "dask"
     run = None
