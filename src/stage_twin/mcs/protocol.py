@@ -108,13 +108,16 @@ class Command:
     name: str
     params: tuple[str, ...]
 
-    def ints(self, n_min: int, n_max: int | None = None) -> tuple[int, ...]:
-        """The parameters as integers, ``n_min`` to ``n_max`` of them (codes 5, 6, 1, 3)."""
-        n_max = n_min if n_max is None else n_max
+    def _count(self, n_min: int, n_max: int | None) -> None:
+        """``n_min`` to ``n_max`` (default ``n_min``) parameters, else codes 5 / 6."""
         if len(self.params) < n_min:
             raise ParseError(TOO_FEW)
-        if len(self.params) > n_max:
+        if len(self.params) > (n_min if n_max is None else n_max):
             raise ParseError(TOO_MANY)
+
+    def ints(self, n_min: int, n_max: int | None = None) -> tuple[int, ...]:
+        """The parameters as integers, ``n_min`` to ``n_max`` of them (codes 5, 6, 1, 3)."""
+        self._count(n_min, n_max)
         out = []
         for p in self.params:
             if not _INT.fullmatch(p):
@@ -127,11 +130,7 @@ class Command:
 
     def floats(self, n_min: int, n_max: int | None = None) -> tuple[float, ...]:
         """The parameters as decimal numbers (the twin's extensions only)."""
-        n_max = n_min if n_max is None else n_max
-        if len(self.params) < n_min:
-            raise ParseError(TOO_FEW)
-        if len(self.params) > n_max:
-            raise ParseError(TOO_MANY)
+        self._count(n_min, n_max)
         if not all(_FLOAT.fullmatch(p) for p in self.params):
             raise ParseError(SYNTAX)
         return tuple(float(p) for p in self.params)
