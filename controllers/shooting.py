@@ -327,11 +327,7 @@ class ShootingController:
         tol = self.config.tolerance
         if abs(err[0]) < tol[0] and abs(err[1]) < tol[0] and abs(err[2]) < tol[1]:
             return np.zeros(2)
-        aim = self._aim(err)
-        moves = self._feasible_plan(
-            mean, Pose(*(mean.as_array() + aim)), float(np.linalg.norm(aim * self._scale))
-        )
-        self._last = (err, aim) if moves is not None else None
+        moves = self._correction(mean, err)
         if moves is None:
             return np.zeros(2)  # no plan within the limits: stand still (the loop times out)
         v = min(self.config.speed, self.max_speed)
@@ -339,6 +335,17 @@ class ShootingController:
             n = max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period)))
             self._queue.extend([d / (n * self.period)] * n)
         return self._queue.popleft()
+
+    def _correction(self, mean: Pose, err: np.ndarray) -> np.ndarray | None:
+        """This round's tip displacements from the averaged pose ``mean`` with
+        error ``err`` (target - mean), or None: the plan for the aimed goal
+        (``_aim``), remembered so that the next round learns the bracket gain."""
+        aim = self._aim(err)
+        moves = self._feasible_plan(
+            mean, Pose(*(mean.as_array() + aim)), float(np.linalg.norm(aim * self._scale))
+        )
+        self._last = (err, aim) if moves is not None else None
+        return moves
 
     def _aim(self, err: np.ndarray) -> np.ndarray:
         """The correction to plan for: ``err``, with its bracket component
