@@ -68,6 +68,7 @@ from stage_twin.params import GEOMETRY, CableParams, ParameterError, StageGeomet
 from stage_twin.sensing.observer import Estimate
 
 from .base import Context, Entry
+from .creep import PATTERNS, CreepModel, dither
 from .shooting import MOVE, ShootingController, _node_jacobians, _nodes, _paths, _plan, _weights, plan_moves
 from .shooting_path import (
     PathPlan,
@@ -344,10 +345,26 @@ class EnvelopeConfig(PathShootingConfig):
     """Replans at most per round (then the round's plan is moved to its end)."""
     plan_iterations: int = 40
     """Gauss-Newton projection steps per plan."""
+    creep: bool = True
+    """Learn the creep along the passive degree of freedom from dithers and use it
+    in corrections (``controllers.creep``)."""
+    creep_amplitude: float = 0.5e-3
+    """Stroke of a dither [m] (one cycle: 1 mm of tip travel, 0.5 s at 2 mm/s)."""
+    creep_cycles: int = 12
+    """Dither cycles at most per correction; a larger creep is left to a loop."""
+    creep_overshoot: float = 1.0
+    """A loop against the creep aims past the goal along w by this share of the
+    creep it is expected to cause (and one dither cycle), so that dithers finish."""
+    creep_dead_band: float = 0.02e-6
+    """Bracket errors under this are left alone by dithers [m]."""
+    creep_noise: float = 0.33e-6
+    """Noise of a dither's measured creep [m]: the difference of two averaged
+    poses (~0.05 um each, ``ShootingConfig.average_ticks``); rates within
+    3 x this per travel count as zero."""
 
     def validate(self) -> EnvelopeConfig:
         super().validate()
-        for name in ("replans", "plan_iterations"):
+        for name in ("replans", "plan_iterations", "creep_cycles"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ParameterError(f"shooting_envelope.{name} = {v!r} must be a whole number >= 0")
@@ -368,6 +385,10 @@ class EnvelopeConfig(PathShootingConfig):
             ("track_tolerance", 10e-3),
             ("track_time", 10.0),
             ("replan_above", 1.0),
+            ("creep_amplitude", 5e-3),
+            ("creep_overshoot", 2.0),
+            ("creep_dead_band", 1e-3),
+            ("creep_noise", 1e-3),
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
@@ -410,6 +431,10 @@ class EnvelopeController(PathShootingController):
         self._round_replans = 0
         self._track = False
         self._fallback = False
+        self.creep = CreepModel(self.config.creep_noise)
+        self._dithered: tuple[int, float, float, float] | None = None
+        """The last round's dither: pattern, w-coordinate before, creep expected
+        from its first-order move, dither travel [m]."""
 
     def update(self, estimate: Estimate, t: float) -> np.ndarray:
         pose = estimate.pose
@@ -475,6 +500,92 @@ class EnvelopeController(PathShootingController):
         norm = math.hypot(du0, du1)
         scale = cap / norm if norm > cap else 1.0
         return np.array([du0 * scale, du1 * scale])
+
+    # -- creep (controllers.creep) -----------------------------------------------------------
+
+    def _correction(self, mean: Pose, err: np.ndarray) -> np.ndarray | None:
+        """A correction round (error under ``optimise_above``) with the creep
+        learned: first a dither of each pattern to measure it, then along w
+        a dither of the pattern that creeps the needed way (with the
+        first-order move in front), else a loop whose aim allows for the creep
+        it will cause. Large rounds, and every round with ``creep`` off: the
+        plan for the aimed goal (``shooting``)."""
+        cfg, w, scale = self.config, self._bracket, self._scale
+        s_now = float(w @ (mean.as_array() * scale))
+        if self._dithered is not None:
+            k, s0, expected, travel = self._dithered
+            self.creep.learn(k, s_now - s0 - expected, travel)
+            self._dithered = None
+        if not cfg.creep or float(np.linalg.norm(err * scale)) >= cfg.optimise_above:
+            return super()._correction(mean, err)
+        k = self.creep.unknown()
+        if k is not None:  # measure the creep of pattern k
+            return self._dither(k, s_now, np.zeros((0, 2)), cfg.creep_amplitude, 1)
+        beta = float(w @ (err * scale))
+        creep_dir = self._creep_direction(mean)
+        # The first-order move leaves along w what the creep is to do, and takes
+        # out in the plane what the creep will do there.
+        first = self._first_order(mean, err - beta * creep_dir)
+        need = beta - self.creep.predict(first)
+        k = self.creep.best(need) if abs(need) > cfg.creep_dead_band else None
+        if k is not None:
+            per_cycle = 2.0 * cfg.creep_amplitude * abs(float(self.creep.significant()[k]))
+            cycles = math.ceil(abs(need) / per_cycle)
+            if cycles <= cfg.creep_cycles:
+                amplitude = cfg.creep_amplitude * abs(need) / (cycles * per_cycle)
+                return self._dither(k, s_now, first, amplitude, cycles)
+        aim = self._aim(err)  # learns the bracket gain from the last loop
+        moves = self._feasible_plan(mean, Pose(*(mean.as_array() + aim)), float(np.linalg.norm(aim * scale)))
+        creep = self.creep.predict(moves) if moves is not None else 0.0
+        if creep != 0.0 and moves is not None:
+            # Aim so that loop + creep end past the goal along w, by a share of
+            # the creep and a dither cycle, where a dither can bring it back.
+            back = self.creep.best(-beta)
+            past = 0.0
+            if back is not None:
+                cycle = 2.0 * cfg.creep_amplitude * abs(float(self.creep.significant()[back]))
+                past = math.copysign(cfg.creep_overshoot * abs(creep) + cycle, beta)
+            model = err + past * w / scale - creep * creep_dir  # what the model's loop must do
+            b_m = float(w @ (model * scale))
+            aim = model + (b_m / self.bracket_gain - b_m) * w / scale
+            again = self._feasible_plan(
+                mean, Pose(*(mean.as_array() + aim)), float(np.linalg.norm(aim * scale))
+            )
+            if again is not None:
+                moves = again
+                creep = self.creep.predict(moves)
+        # The next round learns the loop's gain from what the creep did not do,
+        # unless the creep is not small beside what the loop aimed at.
+        intended = abs(float(w @ (aim * scale)))
+        learn = moves is not None and abs(creep) < 0.25 * intended
+        self._last = (err - creep * creep_dir, aim) if learn else None
+        return moves
+
+    def _creep_direction(self, pose: Pose) -> np.ndarray:
+        """The passive direction at ``pose`` (tips fixed: the null space of
+        d [x_Q, y_P] / d pose, ``geometry.limit_value_jacobian``), unweighted,
+        scaled to 1 along w: the pose change of a creep of 1 along w [m, m, rad]."""
+        jac = limit_value_jacobian(pose, self.geometry)[:2]
+        n = np.cross(jac[0], jac[1])
+        return n / float(self._bracket @ (n * self._scale))
+
+    def _first_order(self, mean: Pose, err: np.ndarray) -> np.ndarray:
+        """One straight tip displacement (1 x 2) [m]: least squares through the
+        model's rate matrix at ``mean`` (x, y, theta weighted by D_y)."""
+        f = rate_matrix(self.model, mean, self.geometry) * self._scale[:, None]
+        d = np.linalg.lstsq(f, err * self._scale, rcond=None)[0]
+        return d.reshape(1, 2)
+
+    def _dither(self, k: int, s_now: float, first: np.ndarray, amplitude: float, cycles: int) -> np.ndarray:
+        """``first`` then ``cycles`` strokes of pattern ``k``; remembered, so that
+        the next round learns its creep. Teaches no bracket gain, not tracked."""
+        moves = np.concatenate([first, dither(PATTERNS[k], amplitude, cycles)])
+        self._dithered = (k, s_now, self.creep.predict(first), 2.0 * amplitude * cycles)
+        self._last = None
+        self._goal = None
+        self._track = False
+        self._fallback = False
+        return moves
 
     def _aim(self, err: np.ndarray) -> np.ndarray:
         """``ShootingController._aim`` with the size of the learned bracket gain
