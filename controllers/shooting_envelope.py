@@ -513,14 +513,14 @@ class EnvelopeController(PathShootingController):
         cfg, w, scale = self.config, self._bracket, self._scale
         s_now = float(w @ (mean.as_array() * scale))
         if self._dithered is not None:
-            k, s0, expected, travel = self._dithered
-            self.creep.learn(k, s_now - s0 - expected, travel)
+            done, s0, expected, travel = self._dithered
+            self.creep.learn(done, s_now - s0 - expected, travel)
             self._dithered = None
         if not cfg.creep or float(np.linalg.norm(err * scale)) >= cfg.optimise_above:
             return super()._correction(mean, err)
-        k = self.creep.unknown()
-        if k is not None:  # measure the creep of pattern k
-            return self._dither(k, s_now, np.zeros((0, 2)), cfg.creep_amplitude, 1)
+        unknown = self.creep.unknown()
+        if unknown is not None:  # measure the creep of that pattern
+            return self._dither(unknown, s_now, np.zeros((0, 2)), cfg.creep_amplitude, 1)
         beta = float(w @ (err * scale))
         creep_dir = self._creep_direction(mean)
         # The first-order move leaves along w what the creep is to do, and takes
