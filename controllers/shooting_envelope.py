@@ -350,8 +350,11 @@ class EnvelopeConfig(PathShootingConfig):
     in corrections (``controllers.creep``)."""
     creep_amplitude: float = 0.5e-3
     """Stroke of a dither [m] (one cycle: 1 mm of tip travel, 0.5 s at 2 mm/s)."""
-    creep_cycles: int = 12
+    creep_cycles: int = 24
     """Dither cycles at most per correction; a larger creep is left to a loop."""
+    creep_share: float = 0.85
+    """A dither aims at this share of the creep needed, so that a rate a little
+    off leaves the error on the side dithers correct (they creep one way only)."""
     creep_overshoot: float = 1.0
     """A loop against the creep aims past the goal along w by this share of the
     creep it is expected to cause (and one dither cycle), so that dithers finish."""
@@ -387,6 +390,7 @@ class EnvelopeConfig(PathShootingConfig):
             ("replan_above", 1.0),
             ("creep_amplitude", 5e-3),
             ("creep_overshoot", 2.0),
+            ("creep_share", 1.0),
             ("creep_dead_band", 1e-3),
             ("creep_noise", 1e-3),
         ):
@@ -530,9 +534,10 @@ class EnvelopeController(PathShootingController):
         k = self.creep.best(need) if abs(need) > cfg.creep_dead_band else None
         if k is not None:
             per_cycle = 2.0 * cfg.creep_amplitude * abs(float(self.creep.significant()[k]))
-            cycles = math.ceil(abs(need) / per_cycle)
+            goal = cfg.creep_share * abs(need)
+            cycles = math.ceil(goal / per_cycle)
             if cycles <= cfg.creep_cycles:
-                amplitude = cfg.creep_amplitude * abs(need) / (cycles * per_cycle)
+                amplitude = cfg.creep_amplitude * goal / (cycles * per_cycle)
                 return self._dither(k, s_now, first, amplitude, cycles)
         aim = self._aim(err)  # learns the bracket gain from the last loop
         moves = self._feasible_plan(mean, Pose(*(mean.as_array() + aim)), float(np.linalg.norm(aim * scale)))
