@@ -34,12 +34,18 @@ import math
 
 import numpy as np
 
-__all__ = ["PATTERNS", "CreepModel", "dither"]
+__all__ = ["FORGET", "PATTERNS", "CreepModel", "dither"]
 
 _H = math.sqrt(0.5)
 PATTERNS = np.array([[1.0, 0.0], [0.0, 1.0], [_H, _H], [_H, -_H]])
 """Unit tip directions [dx_Q, dy_P] of the identification dithers: at 0, 90,
 45 and -45 deg in the tip plane (cos 2 phi = 1, -1, 0, 0; sin 2 phi = 0, 0, 1, -1)."""
+
+
+FORGET = 0.25
+"""Share of its weight a known rate keeps when a new dither of the pattern is
+learned (measured at stage-base mu 0.05: the 45 deg pattern's rate fell from
+-5.8 to -0.7 um per mm of travel over five dithers near the target)."""
 
 
 def dither(direction: np.ndarray, amplitude: float, cycles: int) -> np.ndarray:
@@ -67,12 +73,13 @@ class CreepModel:
 
     def learn(self, k: int, creep: float, travel: float) -> None:
         """Record a dither of pattern ``k``: ``creep`` [m along w] over ``travel`` [m]
-        (a later one is averaged with what was known, weighted by travel)."""
+        (averaged with what was known, weighted by travel squared, the old
+        weight times ``FORGET``: the rate changes with the pose and the friction state)."""
         rate, sigma = creep / travel, self.noise / travel
         if np.isnan(self.rates[k]):
             self.rates[k], self._sigma[k] = rate, sigma
             return
-        w_old, w_new = 1.0 / self._sigma[k] ** 2, 1.0 / sigma**2
+        w_old, w_new = FORGET / self._sigma[k] ** 2, 1.0 / sigma**2
         self.rates[k] = (w_old * self.rates[k] + w_new * rate) / (w_old + w_new)
         self._sigma[k] = 1.0 / math.sqrt(w_old + w_new)
 

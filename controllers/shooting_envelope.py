@@ -400,6 +400,11 @@ class EnvelopeConfig(PathShootingConfig):
         return self
 
 
+def _travel(moves: np.ndarray) -> float:
+    """Tip travel [m] of a plan of straight tip displacements (k x 2)."""
+    return float(np.hypot(moves[:, 0], moves[:, 1]).sum())
+
+
 class EnvelopeController(PathShootingController):
     """``PathShootingController`` with enveloped plans, tracked and replanned (module doc)."""
 
@@ -532,16 +537,22 @@ class EnvelopeController(PathShootingController):
         first = self._first_order(mean, err - beta * creep_dir)
         need = beta - self.creep.predict(first)
         k = self.creep.best(need) if abs(need) > cfg.creep_dead_band else None
+        shake: tuple[int, float, int] | None = None  # pattern, amplitude, cycles
         if k is not None:
             per_cycle = 2.0 * cfg.creep_amplitude * abs(float(self.creep.significant()[k]))
             goal = cfg.creep_share * abs(need)
             cycles = math.ceil(goal / per_cycle)
             if cycles <= cfg.creep_cycles:
-                amplitude = cfg.creep_amplitude * goal / (cycles * per_cycle)
-                return self._dither(k, s_now, first, amplitude, cycles)
+                shake = (k, cfg.creep_amplitude * goal / (cycles * per_cycle), cycles)
         aim = self._aim(err)  # learns the bracket gain from the last loop
         moves = self._feasible_plan(mean, Pose(*(mean.as_array() + aim)), float(np.linalg.norm(aim * scale)))
         creep = self.creep.predict(moves) if moves is not None else 0.0
+        if shake is not None:
+            # The dither, unless the loop is shorter and creeps little beside its aim.
+            intended = abs(float(w @ (aim * scale)))
+            shaken = float(np.hypot(*first[0])) + 2.0 * shake[1] * shake[2]
+            if moves is None or abs(creep) > 0.25 * intended or shaken <= _travel(moves):
+                return self._dither(shake[0], s_now, first, shake[1], shake[2])
         if creep != 0.0 and moves is not None:
             # Aim so that loop + creep end past the goal along w, by a share of
             # the creep and a dither cycle, where a dither can bring it back.

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from stage_twin.controllers import shooting_envelope as se
-from stage_twin.controllers.creep import PATTERNS, CreepModel, dither
+from stage_twin.controllers.creep import FORGET, PATTERNS, CreepModel, dither
 from stage_twin.geometry import Pose
 from stage_twin.loop import MoveConfig, run_move
 from stage_twin.params import CableParams, ParameterError, TwinParams
@@ -55,11 +55,12 @@ def test_rates_within_three_sigma_count_as_zero_and_best_follows_the_sign():
     assert CreepModel(noise=1e-6).predict(np.ones((2, 2))) == 0.0
 
 
-def test_a_second_dither_is_averaged_by_its_travel():
+def test_a_second_dither_is_averaged_by_its_travel_and_the_first_partly_forgotten():
     model = CreepModel(noise=1e-6)
     model.learn(1, 1e-6, 1e-3)  # rate 1e-3, sigma 1e-3
     model.learn(1, 6e-6, 2e-3)  # rate 3e-3, sigma 0.5e-3: four times the weight
-    assert math.isclose(model.rates[1], (1e-3 + 4 * 3e-3) / 5, rel_tol=1e-12)
+    assert 0 < FORGET < 1
+    assert math.isclose(model.rates[1], (FORGET * 1e-3 + 4 * 3e-3) / (FORGET + 4), rel_tol=1e-12)
     assert model.unknown() == 0
 
 
