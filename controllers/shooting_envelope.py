@@ -563,12 +563,12 @@ class EnvelopeController(PathShootingController):
                 past = math.copysign(cfg.creep_overshoot * abs(creep) + cycle, beta)
             model = err + past * w / scale - creep * creep_dir  # what the model's loop must do
             b_m = float(w @ (model * scale))
-            aim = model + (b_m / self.bracket_gain - b_m) * w / scale
+            tried = model + (b_m / self.bracket_gain - b_m) * w / scale
             again = self._feasible_plan(
-                mean, Pose(*(mean.as_array() + aim)), float(np.linalg.norm(aim * scale))
+                mean, Pose(*(mean.as_array() + tried)), float(np.linalg.norm(tried * scale))
             )
             if again is not None:
-                moves = again
+                moves, aim = again, tried
                 creep = self.creep.predict(moves)
         # The next round learns the loop's gain from what the creep did not do,
         # unless the creep is not small beside what the loop aimed at.
