@@ -39,10 +39,23 @@ same guard as ``shooting_path`` near a range end):
 * **Corrections** move ``shooting``'s plan when it keeps the bounds, else
   the enveloped plan; the learned bracket gain's size is held in
   ``gain_range``; an aimed goal with no plan falls back to the target.
+* **The creep along the passive direction** (``controllers.creep``): with
+  a lateral force on the stage (the cable's preload) every back-and-forth
+  of the tips creeps the stage along w towards the force, -12 um per mm of
+  tip travel with the typical 5 mN preload, -47 with the 4x cable. Loops
+  then undo what they correct. The first correction round dithers each of
+  four tip directions once to measure the rates; then a correction along
+  w that the creep can make is a dither (``creep_share`` of it), unless a
+  loop is shorter and creeps little; a loop against the creep aims past
+  the goal by the creep it will cause (``creep_overshoot``) and one dither
+  cycle, so that dithers finish from the side they correct.
 
-What it does not do (docs/controller.md): settle Exp 2 with the cable on
-within 120 s (the corrections near the bracket stall); reach targets the
-bracket covers (at +10 deg, x beyond about +0.25 mm).
+What it does not do (docs/controller.md, docs/robustness.md): settle Exp 2
+and the other +10 deg target with the preloaded cable (the rounds near the
+bracket stall: loops along w no larger than the bracket allows break even
+with the creep they cause); settle on four pads (the loops' answer changes
+sign from round to round); reach targets the bracket covers (at +10 deg, x
+beyond about +0.25 mm).
 
 Chosen defaults (beyond ``PathShootingConfig``'s): theta_margin 0.25 deg;
 bracket_clear 0.5 mm (the twin strays ~0.3 mm from a plan before it is
@@ -51,6 +64,9 @@ per-tick noise of the estimate, 0.36 um, is 1000 times smaller); track_time
 0.25 s; replan only while 10 mm of tip travel is left (nearer the end a
 replan needs a loop as large as the rest); gain_range [0.5, 2]; 8 segments
 for large plans, shooting's 6 for corrections under ``optimise_above``.
+Creep: dithers of 0.5 mm strokes, at most 24 cycles a round, 85 % of the
+creep needed (a rate 15 % off still leaves the error on the dithers' side);
+measured rates count when beyond 3 x 0.33 um of pose noise per travel.
 """
 
 from __future__ import annotations

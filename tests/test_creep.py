@@ -91,3 +91,34 @@ def test_the_preloaded_cable_is_settled_with_the_creep_and_not_without():
     assert runs[True].outcome == "settled", runs[True].reason
     assert np.abs(runs[True].final_true - target.as_array())[:2].max() < 0.5e-6
     assert runs[False].outcome != "settled"
+
+
+def _dithered_pose_change(twin_params: TwinParams, cycles: int = 5) -> np.ndarray:
+    """Pose change [m, m, rad] of the twin at home after ``cycles`` strokes of
+    tip 1 (x_Q) by +0.5 mm and back at 1 mm/s (5 mm of tip travel), tip 2 held."""
+    from stage_twin.plant.twin import Twin
+
+    twin = Twin(twin_params)
+    twin.set_pose(Pose(0.0, 0.0, 0.0))
+    period = twin_params.substeps * twin_params.timestep
+    before = twin.pose().as_array()
+    n = round(0.5 / period)
+    for _ in range(cycles):
+        for u in (1e-3, -1e-3):
+            for _ in range(n):
+                twin.step((u, 0.0))
+    for _ in range(round(0.2 / period)):
+        twin.step((0.0, 0.0))
+    return twin.pose().as_array() - before
+
+
+@pytest.mark.slow
+def test_a_back_and_forth_creeps_the_twin_towards_the_cable_preload_only():
+    """The physics ``controllers.creep`` learns: with the cable's 5 mN preload a
+    back-and-forth of one tip moves the stage (-41 um, -41 um, -0.049 deg
+    measured here), on the nominal twin it moves it by about 0.1 um (the
+    kinematic model: not at all)."""
+    cable = _dithered_pose_change(dataclasses.replace(TwinParams(), cable=CableParams.typical()))
+    nominal = _dithered_pose_change(TwinParams())
+    assert cable[0] < -20e-6 and cable[1] < -20e-6 and cable[2] < math.radians(-0.02)
+    assert np.abs(nominal[:2]).max() < 1e-6 and abs(nominal[2]) < math.radians(1e-3)
