@@ -897,6 +897,31 @@ def _check_executor_args(args: argparse.Namespace) -> None:
         raise UsageError("--workers goes with --executor process or dask (serial runs one case at a time)")
 
 
+class _EndsItsLine:
+    """The progress bar's stream: on leaving its ``with``, ends the line the bar left
+    open (tqdm's close writes no line end for a bar that ``reset`` or ``set_postfix``
+    drew before its ``delay``), so that the next message starts a line of its own."""
+
+    def __init__(self, stream: Any) -> None:
+        self.stream, self.open = stream, False
+
+    def write(self, text: str) -> int:
+        if text:
+            self.open = not text.endswith("\n")
+        return self.stream.write(text)
+
+    def __getattr__(self, name: str) -> Any:  # flush, fileno, encoding, isatty
+        return getattr(self.stream, name)
+
+    def __enter__(self) -> _EndsItsLine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.open:
+            self.write("\n")
+            self.stream.flush()
+
+
 def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: int, **kw: Any) -> Any:
     """Run the cases of ``spec`` (a sweep, or a suite with its ``cases`` and ``run``)
     on --executor with a progress bar; returns the ``SweepReport``, or None when
@@ -912,10 +937,11 @@ def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: in
         start_worker_server()  # the workers' imports go on beside this process's
     failed = 0
     bars: list[Any] = []  # the progress bar, once the executor is there (a refusal is one line)
+    stream = _EndsItsLine(sys.stderr)
 
     def say(text: str) -> None:
         if bars:
-            bars[0].write(text, file=sys.stderr)
+            bars[0].write(text, file=stream)
         else:
             print(text, file=sys.stderr, flush=True)
 
@@ -923,7 +949,7 @@ def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: in
         print(f"{label}: {n} case(s) on {runner.where}, results in {out}/", flush=True)
         for w in runner.warnings:
             say(w)
-        bar = tqdm(total=None, desc="cases", unit="case", file=sys.stderr, dynamic_ncols=True, delay=0.5)
+        bar = tqdm(total=None, desc="cases", unit="case", file=stream, dynamic_ncols=True, delay=0.5)
         bars.append(bar)
 
         def on_start(todo: int, on_disk: int) -> None:
@@ -938,7 +964,7 @@ def _run_cases(args: argparse.Namespace, spec: Any, out: Path, label: str, n: in
             bar.update(1)
 
         try:
-            with bar:
+            with stream, bar:
                 return run_sweep(
                     spec,
                     out,
