@@ -24,9 +24,14 @@ def _alive(pid: int) -> bool:
         return False
 
 
+# Three trials or cases per worker: each takes about 0.6 s of CPU, so with one each the
+# command could end within 0.2 s of both workers passing the 0.5 s the test waits for.
 COMMANDS = {
-    "experiment": ["experiment", "exp1", "--trials", "3", "--workers", "2", "--out", "OUT"],
-    "sweep": ["sweep", "exp1", "--param", "friction.stage_base_mu=0.1,0.2", "--workers", "2", "--out", "OUT"],
+    "experiment": ["experiment", "exp1", "--trials", "6", "--workers", "2", "--out", "OUT"],
+    "sweep": [
+        *("sweep", "exp1", "--param", "friction.stage_base_mu=0.1,0.12,0.14,0.16,0.18,0.2"),
+        *("--workers", "2", "--out", "OUT"),
+    ],
 }
 
 
@@ -49,6 +54,8 @@ def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
         deadline = time.monotonic() + 240
         workers: list = []
         while time.monotonic() < deadline:  # the fork server, the resource tracker, two busy workers
+            if p.poll() is not None:
+                pytest.fail(f"the command ended (exit {p.returncode}) before both workers were seen busy")
             try:
                 family = main.children(recursive=True)
                 workers = [c for c in family if c.ppid() != p.pid]  # the fork server's children
