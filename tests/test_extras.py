@@ -44,7 +44,11 @@ def test_the_mm_extra_works_without_the_gym_extra():
         "import stage_twin.mm as mm\n"
         "core = UniMMCore()\n"
         "mm.load_devices(core, plant='kinematic')\n"
-        "print(core.getXYStageDevice() != '')\n"
+        "loaded = core.getXYStageDevice() != ''\n"
+        # a core left to the interpreter's exit is finalized after the threads have ended,
+        # and with the CPU shared the process then aborts (about 1 run in 3, two at once)
+        "del core\n"
+        "print(loaded)\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("True"), (out.stdout, out.stderr[-800:])
