@@ -83,6 +83,11 @@ class CreepModel:
         self.rates[k] = (w_old * self.rates[k] + w_new * rate) / (w_old + w_new)
         self._sigma[k] = 1.0 / math.sqrt(w_old + w_new)
 
+    def skip(self, k: int) -> None:
+        """Pattern ``k`` cannot be dithered here (a range too near): its rate counts
+        as zero until a dither of it is learned."""
+        self.rates[k], self._sigma[k] = 0.0, np.inf
+
     def significant(self) -> np.ndarray:
         """The measured rates, those within 3 sigma of zero set to zero (NaN: 0)."""
         r = np.nan_to_num(self.rates)

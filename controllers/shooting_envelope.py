@@ -545,7 +545,12 @@ class EnvelopeController(PathShootingController):
             return super()._correction(mean, err)
         unknown = self.creep.unknown()
         if unknown is not None:  # measure the creep of that pattern
-            return self._dither(unknown, s_now, np.zeros((0, 2)), cfg.creep_amplitude, 1)
+            for amplitude in (cfg.creep_amplitude, 0.5 * cfg.creep_amplitude, 0.25 * cfg.creep_amplitude):
+                moves = self._dither(mean, unknown, s_now, np.zeros((0, 2)), amplitude, 1)
+                if moves is not None:
+                    return moves
+            self.creep.skip(unknown)  # every stroke of it leaves a range: not here
+            return super()._correction(mean, err)
         beta = float(w @ (err * scale))
         creep_dir = self._creep_direction(mean)
         # The first-order move leaves along w what the creep is to do, and takes
@@ -568,7 +573,9 @@ class EnvelopeController(PathShootingController):
             intended = abs(float(w @ (aim * scale)))
             shaken = float(np.hypot(*first[0])) + 2.0 * shake[1] * shake[2]
             if moves is None or abs(creep) > 0.25 * intended or shaken <= _travel(moves):
-                return self._dither(shake[0], s_now, first, shake[1], shake[2])
+                shaking = self._dither(mean, shake[0], s_now, first, shake[1], shake[2])
+                if shaking is not None:
+                    return shaking
         if creep != 0.0 and moves is not None:
             # Aim so that loop + creep end past the goal along w, by a share of
             # the creep and a dither cycle, where a dither can bring it back.
@@ -608,10 +615,27 @@ class EnvelopeController(PathShootingController):
         d = np.linalg.lstsq(f, err * self._scale, rcond=None)[0]
         return d.reshape(1, 2)
 
-    def _dither(self, k: int, s_now: float, first: np.ndarray, amplitude: float, cycles: int) -> np.ndarray:
-        """``first`` then ``cycles`` strokes of pattern ``k``; remembered, so that
-        the next round learns its creep. Teaches no bracket gain, not tracked."""
+    def _dither(
+        self, mean: Pose, k: int, s_now: float, first: np.ndarray, amplitude: float, cycles: int
+    ) -> np.ndarray | None:
+        """``first`` then ``cycles`` strokes of pattern ``k`` from ``mean``;
+        remembered, so that the next round learns its creep. Teaches no bracket
+        gain, not tracked. None if a substep of its roll-out comes nearer a range
+        end than ``limit_margin`` (or than the start is), or nearer the bracket
+        than half ``bracket_clear`` (or than the start is)."""
         moves = np.concatenate([first, dither(PATTERNS[k], amplitude, cycles)])
+        g, (lo, hi), p0 = self.geometry, self.bounds, mean.as_array()
+        nodes = _nodes(_paths(self.model, p0, moves, g))
+        need = np.minimum(self.config.limit_margin, path_clearance(p0, lo, hi, g))
+        if not np.all(path_clearance(nodes.T, lo, hi, g).min(axis=1) >= need - 1e-9):
+            return None
+        if self.bracket is not None:
+            at_start = float(self.bracket.clearance(p0.reshape(3, 1))[0])
+            if (
+                float(self.bracket.clearance(nodes.T).min())
+                < min(0.5 * self.config.bracket_clear, at_start) - 1e-9
+            ):
+                return None
         self._dithered = (k, s_now, self.creep.predict(first), 2.0 * amplitude * cycles)
         self._last = None
         self._goal = None

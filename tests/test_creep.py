@@ -122,3 +122,35 @@ def test_a_back_and_forth_creeps_the_twin_towards_the_cable_preload_only():
     nominal = _dithered_pose_change(TwinParams())
     assert cable[0] < -20e-6 and cable[1] < -20e-6 and cable[2] < math.radians(-0.02)
     assert np.abs(nominal[:2]).max() < 1e-6 and abs(nominal[2]) < math.radians(1e-3)
+
+
+def test_no_dither_leaves_a_range_nearer_than_it_starts():
+    """At (9.5 mm, -9 mm, -21 deg) x_Q is 0.31 mm below its stroke end: the
+    identification dithers of the patterns that move x_Q up (0.5 mm strokes)
+    are shrunk or skipped, and no plan of the first rounds comes nearer the end."""
+    from stage_twin.controllers.base import Context
+    from stage_twin.controllers.shooting import _nodes, _paths
+    from stage_twin.controllers.shooting_path import path_clearance
+    from stage_twin.kinematics import PhysicalModel
+    from stage_twin.params import GEOMETRY
+    from stage_twin.sensing.sensors import Sensors
+
+    model = PhysicalModel()
+    c = se.EnvelopeController(
+        se.EnvelopeConfig(), Context(model, GEOMETRY, 20e-3, 0.01, Sensors().fiber_range())
+    )
+    mean = Pose(9.5e-3, -9e-3, math.radians(-21.0))
+    lo, hi = c.bounds
+    start = path_clearance(mean.as_array(), lo, hi, GEOMETRY)
+    assert 0.3e-3 < start[0] < 0.4e-3 and start[1:].min() > 3e-3  # x_Q near its end, the rest far
+    target = Pose(mean.x + 10e-6, mean.y + 10e-6, mean.theta + math.radians(0.01))
+    c.reset(target)
+    err = target.as_array() - mean.as_array()
+    for _ in range(2 * len(PATTERNS)):  # a skipped pattern's round is an ordinary correction
+        if c.creep.unknown() is None:
+            break
+        moves = c._correction(mean, err)
+        assert moves is not None
+        nodes = _nodes(_paths(model, mean.as_array(), moves, GEOMETRY))
+        assert path_clearance(nodes.T, lo, hi, GEOMETRY)[0].min() >= start[0] - 1e-9
+    assert c.creep.unknown() is None
