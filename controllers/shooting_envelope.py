@@ -48,7 +48,8 @@ same guard as ``shooting_path`` near a range end):
   w that the creep can make is a dither (``creep_share`` of it), unless a
   loop is shorter and creeps little; a loop against the creep aims past
   the goal by the creep it will cause (``creep_overshoot``) and one dither
-  cycle, so that dithers finish from the side they correct.
+  cycle, so that dithers finish from the side they correct. Dithers keep
+  the ranges and the bracket as plans do (``_dither``).
 
 What it does not do (docs/controller.md, docs/robustness.md): settle Exp 2
 and the other +10 deg target with the preloaded cable (the rounds near the
