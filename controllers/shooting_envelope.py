@@ -49,7 +49,7 @@ same guard as ``shooting_path`` near a range end):
   loop is shorter and creeps little; a loop against the creep aims past
   the goal by the creep it will cause (``creep_overshoot``) and one dither
   cycle, so that dithers finish from the side they correct. Dithers keep
-  the ranges and the bracket as plans do (``_dither``).
+  the ranges as plans do (``_dither``).
 
 What it does not do (docs/controller.md, docs/robustness.md): settle Exp 2
 and the other +10 deg target with the preloaded cable (the rounds near the
@@ -622,21 +622,16 @@ class EnvelopeController(PathShootingController):
         """``first`` then ``cycles`` strokes of pattern ``k`` from ``mean``;
         remembered, so that the next round learns its creep. Teaches no bracket
         gain, not tracked. None if a substep of its roll-out comes nearer a range
-        end than ``limit_margin`` (or than the start is), or nearer the bracket
-        than half ``bracket_clear`` (or than the start is)."""
+        end than ``limit_margin`` (or than the start is). The bracket is not
+        checked: refusing dithers within half ``bracket_clear`` of it cost 22
+        of 745 trials of the paper suite (cable 4x without preload 15/25, was
+        25/25)."""
         moves = np.concatenate([first, dither(PATTERNS[k], amplitude, cycles)])
         g, (lo, hi), p0 = self.geometry, self.bounds, mean.as_array()
         nodes = _nodes(_paths(self.model, p0, moves, g))
         need = np.minimum(self.config.limit_margin, path_clearance(p0, lo, hi, g))
         if not np.all(path_clearance(nodes.T, lo, hi, g).min(axis=1) >= need - 1e-9):
             return None
-        if self.bracket is not None:
-            at_start = float(self.bracket.clearance(p0.reshape(3, 1))[0])
-            if (
-                float(self.bracket.clearance(nodes.T).min())
-                < min(0.5 * self.config.bracket_clear, at_start) - 1e-9
-            ):
-                return None
         self._dithered = (k, s_now, self.creep.predict(first), 2.0 * amplitude * cycles)
         self._last = None
         self._goal = None
