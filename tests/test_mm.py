@@ -99,8 +99,9 @@ def test_grid_plan_uses_the_field_of_view(core):
 def test_xy_move_is_busy_and_is_run_move(core):
     """The first move is ``run_move`` of the same config and seed, bit for bit."""
     devices = mm.load_devices(core, plant="kinematic", controller="shooting", seed=4)
-    core.setXYPosition(120.0, -80.0)
-    assert core.deviceBusy("TwinXY")
+    with devices.stage.lock:  # the move's first tick waits for it: the move cannot end before the check
+        core.setXYPosition(120.0, -80.0)
+        assert core.deviceBusy("TwinXY")
     core.waitForDevice("TwinXY")
     assert not core.deviceBusy("TwinXY")
     ref = run_move(
