@@ -572,7 +572,7 @@ class EnvelopeController(PathShootingController):
         if shake is not None:
             # The dither, unless the loop is shorter and creeps little beside its aim.
             intended = abs(float(w @ (aim * scale)))
-            shaken = float(np.hypot(*first[0])) + 2.0 * shake[1] * shake[2]
+            shaken = _travel(first) + 2.0 * shake[1] * shake[2]
             if moves is None or abs(creep) > 0.25 * intended or shaken <= _travel(moves):
                 shaking = self._dither(mean, shake[0], s_now, first, shake[1], shake[2])
                 if shaking is not None:
@@ -627,10 +627,8 @@ class EnvelopeController(PathShootingController):
         of 745 trials of the paper suite (cable 4x without preload 15/25, was
         25/25)."""
         moves = np.concatenate([first, dither(PATTERNS[k], amplitude, cycles)])
-        g, (lo, hi), p0 = self.geometry, self.bounds, mean.as_array()
-        nodes = _nodes(_paths(self.model, p0, moves, g))
-        need = np.minimum(self.config.limit_margin, path_clearance(p0, lo, hi, g))
-        if not np.all(path_clearance(nodes.T, lo, hi, g).min(axis=1) >= need - 1e-9):
+        p0 = mean.as_array()
+        if self._range_clearance(p0, _nodes(_paths(self.model, p0, moves, self.geometry))) is None:
             return None
         self._dithered = (k, s_now, self.creep.predict(first), 2.0 * amplitude * cycles)
         self._last = None
@@ -669,22 +667,29 @@ class EnvelopeController(PathShootingController):
             start, goal, lo, hi, env, cfg.keep_clear, self.bracket, cfg.bracket_clear, self.geometry
         )
 
+    def _range_clearance(self, p0: np.ndarray, nodes: np.ndarray) -> np.ndarray | None:
+        """The least clearance of each range over ``nodes`` (n x 3) [m], if every
+        pose is ``limit_margin`` inside every range or no nearer its end than
+        ``p0`` is; else None."""
+        lo, hi, g = *self.bounds, self.geometry
+        need = np.minimum(self.config.limit_margin, path_clearance(p0, lo, hi, g))
+        clearance = path_clearance(nodes.T, lo, hi, g).min(axis=1)
+        return clearance if np.all(clearance >= need - 1e-9) else None
+
     def _check(self, start: Pose, goal: Pose, moves: np.ndarray, error: float) -> PathPlan | None:
         """The plan of ``moves`` if every 0.5 mm substep of its roll-out is
         ``limit_margin`` inside every range (or no nearer than the start), theta
         within twice ``theta_margin`` of [start, goal] (the planner aims at
         once: its substeps are 2 mm apart), and its end misses by < 1 nm or 5 %
         of ``error``."""
-        lo, hi = self.bounds
         g = self.geometry
         p0 = start.as_array()
         nodes = _nodes(_paths(self.model, p0, moves, g))
         miss = float(np.linalg.norm((nodes[-1] - goal.as_array()) * _weights(g)))
         if not (math.isfinite(miss) and miss <= max(1e-9, 0.05 * error)):
             return None
-        clearance = path_clearance(nodes.T, lo, hi, g).min(axis=1)
-        need = np.minimum(self.config.limit_margin, path_clearance(p0, lo, hi, g))
-        if not np.all(clearance >= need - 1e-9):
+        clearance = self._range_clearance(p0, nodes)
+        if clearance is None:
             return None
         env = self._envelope or theta_envelope(start.theta, goal.theta, self.config.theta_margin)
         slack = self.config.theta_margin
