@@ -30,7 +30,9 @@ def test_limiting_numpys_simd_shows_in_the_signature():
     here = numpy_simd()
     if not here:
         pytest.skip("numpy uses no SIMD target beyond its baseline on this CPU: nothing to limit")
-    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": " ".join(here)}
+    # On top of what this process already has switched off (a child's variable replaces it).
+    off = [*os.environ.get("NPY_DISABLE_CPU_FEATURES", "").split(), *here]
+    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": " ".join(off)}
     code = "import json; from stage_twin.machine import numpy_simd; print(json.dumps(numpy_simd()))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert json.loads(out.stdout) == []
