@@ -39,6 +39,13 @@ same guard as ``shooting_path`` near a range end):
 * **Corrections** move ``shooting``'s plan when it keeps the bounds, else
   the enveloped plan; the learned bracket gain's size is held in
   ``gain_range``; an aimed goal with no plan falls back to the target.
+* **The guides' dry friction in the model** (``controllers.friction_fit``):
+  plans, rolled out and differentiated with ``kinematics.DissipationModel``
+  (the passive DoF as the motion of least dissipation, carriages that stick
+  included), whose one unknown, the ratio of guide to stage-base friction,
+  is fitted on the way from the estimates. On Exp 2 with 0.02 N guides a
+  loop planned for +16 um along w moved the twin +45 um; this model predicts
+  +45 um, the physical model +16 um. The fitted ratio is in ``describe``.
 * **The creep along the passive direction** (``controllers.creep``): with
   a lateral force on the stage (the cable's preload) every back-and-forth
   of the tips creeps the stage along w towards the force, -12 um per mm of
@@ -80,12 +87,13 @@ from typing import Any
 import numpy as np
 
 from stage_twin.geometry import Pose, limit_value_jacobian, limit_values
-from stage_twin.kinematics import PassiveModel, rate_matrix
-from stage_twin.params import GEOMETRY, CableParams, ParameterError, StageGeometry
+from stage_twin.kinematics import DissipationModel, PassiveModel, rate_matrix
+from stage_twin.params import GEOMETRY, CableParams, FrictionParams, ParameterError, StageGeometry
 from stage_twin.sensing.observer import Estimate
 
 from .base import Context, Entry
 from .creep import PATTERNS, CreepModel, dither
+from .friction_fit import GuideFrictionFit, nominal_guide_ratio
 from .shooting import MOVE, ShootingController, _node_jacobians, _nodes, _paths, _plan, _weights, plan_moves
 from .shooting_path import (
     PathPlan,
@@ -377,6 +385,12 @@ class EnvelopeConfig(PathShootingConfig):
     creep it is expected to cause (and one dither cycle), so that dithers finish."""
     creep_dead_band: float = 0.02e-6
     """Bracket errors under this are left alone by dithers [m]."""
+    guide_ratio: float | None = dataclasses.field(default_factory=nominal_guide_ratio)
+    """Plan with ``DissipationModel`` at this guide friction ratio (the prior
+    before ``fit_guide_ratio`` has one: the nominal twin's, 0.048); None: with
+    the model the loop gives (``--model``)."""
+    fit_guide_ratio: bool = True
+    """Fit the ratio on the way (``controllers.friction_fit``) and plan with it."""
     creep_noise: float = 0.33e-6
     """Noise of a dither's measured creep [m]: the difference of two averaged
     poses (~0.05 um each, ``ShootingConfig.average_ticks``); rates within
@@ -384,6 +398,9 @@ class EnvelopeConfig(PathShootingConfig):
 
     def validate(self) -> EnvelopeConfig:
         super().validate()
+        k = self.guide_ratio
+        if k is not None and not (isinstance(k, (int, float)) and math.isfinite(k) and 0 <= k <= 10):
+            raise ParameterError(f"shooting_envelope.guide_ratio = {k!r} must be none or 0 to 10")
         for name in ("replans", "plan_iterations", "creep_cycles"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
@@ -437,9 +454,14 @@ class EnvelopeController(PathShootingController):
         self.replanned = 0
         """Moves replanned on the way since ``reset``."""
         self._lo_hi = (self.bounds[0].tolist(), self.bounds[1].tolist())
+        self.friction_fit = GuideFrictionFit(self.geometry) if config.fit_guide_ratio else None
+        """The guides' friction ratio fitted on the way (kept over moves: the same stage)."""
+        if config.guide_ratio is not None:
+            self.model = self._dissipation(config.guide_ratio)
 
     def describe(self) -> dict[str, Any]:
-        return {**super().describe(), "replanned": self.replanned}
+        ratio = self.model.guide_ratio if isinstance(self.model, DissipationModel) else math.nan
+        return {**super().describe(), "replanned": self.replanned, "guide_ratio": ratio}
 
     def reset(self, target: Pose) -> None:
         super().reset(target)
@@ -462,8 +484,24 @@ class EnvelopeController(PathShootingController):
         """The last round's dither: pattern, w-coordinate before, creep expected
         from its first-order move, dither travel [m]."""
 
+    def _dissipation(self, ratio: float) -> DissipationModel:
+        return DissipationModel(self.geometry, guide_ratio=ratio, spin_radius=FrictionParams().spin_radius)
+
+    def _fit_friction(self, pose: Pose) -> None:
+        """Feed the fit a tick and plan with its ratio once it moved by 10 %
+        (and 0.002) from the one planned with."""
+        fit = self.friction_fit
+        if fit is None or self.config.guide_ratio is None:
+            return
+        fit.observe(pose, bool(self._queue))
+        k = fit.ratio()
+        now = self.model.guide_ratio if isinstance(self.model, DissipationModel) else None
+        if k is not None and (now is None or abs(k - now) > 0.1 * now + 0.002):
+            self.model = self._dissipation(k)
+
     def update(self, estimate: Estimate, t: float) -> np.ndarray:
         pose = estimate.pose
+        self._fit_friction(pose)
         x, y, th = pose.x, pose.y, pose.theta
         clearance = self._clearance(x, y, th)
         if self._queue and clearance < self.config.stop_clear:  # shooting_path's guard
@@ -611,9 +649,14 @@ class EnvelopeController(PathShootingController):
 
     def _first_order(self, mean: Pose, err: np.ndarray) -> np.ndarray:
         """One straight tip displacement (1 x 2) [m]: least squares through the
-        model's rate matrix at ``mean`` (x, y, theta weighted by D_y)."""
-        f = rate_matrix(self.model, mean, self.geometry) * self._scale[:, None]
-        d = np.linalg.lstsq(f, err * self._scale, rcond=None)[0]
+        model's rate matrix at ``mean`` (x, y, theta weighted by D_y); a model
+        whose G_theta depends on the tips' direction (``DissipationModel``) is
+        taken again at the direction found, twice."""
+        u = None
+        for _ in range(3 if isinstance(self.model, DissipationModel) else 1):
+            f = rate_matrix(self.model, mean, self.geometry, u) * self._scale[:, None]
+            d = np.linalg.lstsq(f, err * self._scale, rcond=None)[0]
+            u = (float(d[0]), float(d[1])) if float(np.hypot(*d)) > 0 else None
         return d.reshape(1, 2)
 
     def _dither(

@@ -119,7 +119,7 @@ def test_plans_keep_the_envelope_the_ranges_and_the_bracket(target):
     c.reset(goal)
     moves = c._feasible_plan(start, goal, float(np.linalg.norm((goal.as_array()) * c._scale)))
     assert moves is not None
-    nodes = _nodes(_paths(MODEL, start.as_array(), moves, G))
+    nodes = _nodes(_paths(c.model, start.as_array(), moves, G))  # the model it plans with
     assert np.linalg.norm((nodes[-1] - goal.as_array()) * [1, 1, G.d_y]) < 1e-9
     lo, hi = min(0.0, goal.theta), max(0.0, goal.theta)
     margin = 2 * c.config.theta_margin
@@ -146,7 +146,7 @@ def test_float_clearance_and_feedback():
         assert abs(c._clearance(*p) - float(path_clearance(p, lo, hi, G).min())) < 1e-12
         e = np.array([3e-6, -2e-6, 1e-5])
         du = c._feedback(Pose(*p), p + e)
-        f = rate_matrix(MODEL, Pose(*p), G) * c._scale[:, None]
+        f = rate_matrix(c.model, Pose(*p), G) * c._scale[:, None]
         ref = np.linalg.lstsq(f, e * c._scale, rcond=None)[0] / c.config.track_time
         assert np.allclose(du, ref, rtol=1e-9, atol=1e-15)
 
@@ -167,16 +167,17 @@ CABLE = dataclasses.replace(TwinParams(), cable=CableParams.typical())
 
 @pytest.mark.slow
 def test_exp2_with_the_cable_keeps_theta_off_the_bracket():
-    """Exp 2 with the typical cable (5 mN preload, bracket at 11 deg), its
-    first 40 s: shooting_path is stopped as diverged (theta pulled to -5 deg);
-    shooting_envelope keeps theta within [-0.5, 11) deg, and its first plan
-    (tracked, replanned) ends within 1 mm and 1.5 deg of the target. It does
-    not settle within 120 s (docs/controller.md: the rounds near the bracket
-    stall), which this test does not claim."""
+    """Exp 2 with the typical cable (5 mN preload, bracket at 11 deg):
+    shooting_path is stopped as diverged within 40 s (theta pulled to -5 deg);
+    in its first 50 s shooting_envelope keeps theta within [-0.5, 11) deg, and
+    its first plan (tracked, replanned: 71 mm of tip travel planned with the
+    guides' friction in the model, 52 mm without) ends within 1 mm and 1.5 deg
+    of the target. It does not settle within 120 s (docs/controller.md: the
+    rounds near the bracket stall), which this test does not claim."""
     target = Pose.from_user(100, 100, 10)
     old = run_move(MoveConfig(target=target, controller="shooting_path", twin=CABLE, max_time=40.0), seed=0)
     assert old.outcome == "diverged"
-    r = run_move(MoveConfig(target=target, controller="shooting_envelope", twin=CABLE, max_time=40.0), seed=0)
+    r = run_move(MoveConfig(target=target, controller="shooting_envelope", twin=CABLE, max_time=50.0), seed=0)
     assert r.outcome == "timeout", r.reason
     theta = np.degrees(r.samples["theta"])
     assert theta.min() > -0.5 and theta.max() < 11.0

@@ -56,6 +56,7 @@ from .params import GEOMETRY, StageGeometry
 __all__ = [
     "MODEL_NAMES",
     "SLIDING_LINES",
+    "DissipationModel",
     "PaperModel",
     "PassiveModel",
     "PhysicalModel",
@@ -110,16 +111,18 @@ class PassiveModel(Protocol):
         Eq. 11 (for the paper's 4-state fields, where alpha is a state of its own)."""
         ...
 
-    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None, u=None) -> tuple[Any, Any]:
         """The two entries of ``theta_gains`` at x_O, y_O, theta, with C = cos theta
-        given (the planner's roll-outs take the trigonometry once per stage)."""
+        given (the planner's roll-outs take the trigonometry once per stage).
+        ``u``: the tip velocities (u1, u2), for a model whose G_theta depends on
+        their direction (``DissipationModel``); the others ignore it."""
         ...
 
 
 class _GainsFromTerms:
     """``theta_gains`` as the array of ``gain_terms``: one copy of each model."""
 
-    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None, u=None) -> tuple[Any, Any]:
         raise NotImplementedError
 
     def theta_gains(self, pose: Pose, alpha: float | None = None) -> np.ndarray:
@@ -150,7 +153,7 @@ class PaperModel(_GainsFromTerms):
         k2 = big_x - 2 * cx * c + ca * r
         return h, k1, k2
 
-    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None, u=None) -> tuple[Any, Any]:
         h, k1, k2 = self._h_k1_k2(x, y, theta, cos_theta, alpha)
         q = cos_theta / h
         return q * k1, q * k2
@@ -169,7 +172,7 @@ class PhysicalModel(_GainsFromTerms):
         self.g = g
         self.rho2 = g.inertia_c / g.mass if rho is None else rho**2
 
-    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None) -> tuple[Any, Any]:
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None, u=None) -> tuple[Any, Any]:
         """thetadot = -(C - T) x (A u) / (rho^2 + |C - T|^2) (module doc), in {B}:
         T - O = P + Q - 2 O = R (x_P^B, y_Q^B) and C - O = R C_B (Eq. 1, 29), so
         C - T = R b with b = C_B - (x_P^B, y_Q^B) and |C - T| = |b|; the columns
@@ -180,6 +183,159 @@ class PhysicalModel(_GainsFromTerms):
         bx, by = g.com_body[0] - x_pb, g.com_body[1] - y_qb
         q = cos_theta / (self.rho2 + bx * bx + by * by)
         return q * by, q * bx
+
+
+class DissipationModel:
+    """The quasi-static motion of least dissipation with the dry friction of the
+    guides and hinges as well as the stage-base patch's.
+
+    Measured on the twin at Exp 2's target (``docs/controller.md``, "The
+    guides' dry friction"): with 0.02 N per carriage a loop planned for
+    +16 um along the bracket direction moved the twin +45.1 um, this model
+    +44.9 um, ``PhysicalModel`` +16 um; the same loop's answer depends on
+    its shape because a carriage that stops sliding costs nothing.
+
+    At a pose, for tip velocities u, thetadot = w minimises the power (in units
+    of the stage-base friction force mu N, so only ratios enter)
+
+        P(w) = sqrt(|v_C|^2 + r^2 w^2) + k_g (|s_P| + |s_Q|) + k_h |w|
+
+    with v_C = A u + w c the CoM velocity (A, b of Eq. 5; c = b + R'(theta) C_B),
+    s_P, s_Q the carriages' sliding rates along their guides (d x_P^B / dt,
+    d y_Q^B / dt of Eq. 11, affine in w), r the patch's spin radius (elliptic
+    friction cone: MuJoCo's), k_g = guide force / (mu N) and k_h = the two
+    hinges' torque / (mu N) [m]. P is convex in w: its minimum is at a kink
+    (a carriage or the hinges at rest) or where the smooth part balances the
+    kinks' constant slopes, solved in closed form for each sign pattern;
+    the least of those candidates is the answer. With k_g = k_h = 0 this is
+    ``PhysicalModel(rho=r)``.
+
+    w is homogeneous of degree 1 in u but not linear, so ``gain_terms`` takes
+    the tip velocities' direction ``u`` and returns the gradient dw/du there:
+    w = G . u (Euler) and d thetadot / du = G, what the planner's Jacobians
+    need. Without ``u`` it returns the gains of the smooth part alone.
+    """
+
+    name = "dissipation"
+
+    def __init__(
+        self,
+        g: StageGeometry = GEOMETRY,
+        guide_ratio: float = 0.0,
+        spin_radius: float = 0.3826 * 112e-3,
+        hinge_ratio: float = 0.0,
+    ):
+        self.g = g
+        self.guide_ratio, self.hinge_ratio = float(guide_ratio), float(hinge_ratio)
+        self.rho2 = float(spin_radius) ** 2
+
+    def theta_gains(self, pose: Pose, alpha: float | None = None, u=None) -> np.ndarray:
+        return np.array(self.gain_terms(pose.x, pose.y, pose.theta, np.cos(pose.theta), alpha, u))
+
+    def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None, u=None) -> tuple[Any, Any]:
+        g, c = self.g, cos_theta
+        one = isinstance(x, float) and isinstance(theta, float) and u is not None
+        s = math.sin(theta) if one else np.sin(theta)
+        big_x, big_y = x - g.d_x, g.d_y - y
+        b0, b1 = big_y - big_x * s / c, big_x + big_y * s / c  # Eq. 5
+        cx, cy = g.com_body
+        c0, c1 = b0 + s * cx - c * cy, b1 - c * cx - s * cy  # d v_C / d w
+        cc, sc = c * c, s * c  # A = [[cc, -sc], [sc, cc]]
+        alpha_ = c0 * c0 + c1 * c1 + self.rho2
+        grad_beta = (cc * c0 + sc * c1, -sc * c0 + cc * c1)  # A^T c
+        if u is None or (self.guide_ratio == 0.0 and self.hinge_ratio == 0.0):
+            return -grad_beta[0] / alpha_, -grad_beta[1] / alpha_
+        u1, u2 = u
+        if one and isinstance(u1, float) and isinstance(u2, float):
+            return self._one(float(c), s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2)
+        a0, a1 = cc * u1 - sc * u2, sc * u1 + cc * u2  # A u
+        beta = a0 * c0 + a1 * c1
+        gamma = a0 * a0 + a1 * a1
+        d = np.maximum(alpha_ * gamma - beta * beta, 1e-300)
+        n_p = b0 / c + big_x * s / cc  # d s_P / d w
+        n_q = -b1 / c + big_y * s / cc  # d s_Q / d w
+        k_g, k_h = self.guide_ratio, self.hinge_ratio
+        mp0, mp1 = cc / c, -sc / c  # s_P = (A u)_x / C + n_p w
+        mq0, mq1 = -sc / c, -cc / c  # s_Q = -(A u)_y / C + n_q w
+        # Candidates: the kinks (s_P = 0, s_Q = 0, w = 0), then the smooth balance
+        # of each sign pattern of (s_P, s_Q, w).
+        w_list = [-(a0 / c) / n_p, (a1 / c) / n_q, 0.0 * beta]
+        grads = [(-mp0 / n_p, -mp1 / n_p), (-mq0 / n_q, -mq1 / n_q), (0.0 * beta, 0.0 * beta)]
+        grad_gamma = (2 * (cc * a0 + sc * a1), 2 * (-sc * a0 + cc * a1))  # 2 A^T A u
+        grad_d = tuple(alpha_ * gg - 2 * beta * gb for gg, gb in zip(grad_gamma, grad_beta, strict=True))
+        for sp in (1.0, -1.0):
+            for sq in (1.0, -1.0):
+                for sh in (1.0, -1.0):
+                    kappa = k_g * (sp * n_p + sq * n_q) + k_h * sh
+                    balance = kappa * kappa < alpha_  # else the kinks' slopes outweigh the smooth part
+                    room = np.where(balance, alpha_ - kappa * kappa, 1.0)
+                    root = np.sqrt(d / room)
+                    w_list.append(np.where(balance, (-beta - kappa * root) / alpha_, np.nan))
+                    half = kappa / (2 * np.sqrt(d * room))
+                    grads.append(
+                        tuple((-gb - half * gd) / alpha_ for gb, gd in zip(grad_beta, grad_d, strict=True))
+                    )
+        w = np.array(np.broadcast_arrays(*w_list))
+        s_p = (a0 / c) + n_p * w
+        s_q = -(a1 / c) + n_q * w
+        power = (
+            np.sqrt(np.maximum(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
+            + k_g * (np.abs(s_p) + np.abs(s_q))
+            + k_h * np.abs(w)
+        )
+        best = np.nanargmin(np.where(np.isnan(power), np.inf, power), axis=0)
+        g_all = np.array([np.broadcast_arrays(*gr) for gr in grads])  # (11, 2, ...)
+        pick = np.take_along_axis(g_all, best[None, None, ...], axis=0)[0]
+        still = gamma == 0.0  # no tip motion: the smooth part's gains
+        g0 = np.where(still, -grad_beta[0] / alpha_, pick[0])
+        g1 = np.where(still, -grad_beta[1] / alpha_, pick[1])
+        return g0, g1
+
+    def _one(self, c, s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2) -> tuple[float, float]:
+        """``gain_terms`` for one pose of floats, in plain floats (the planner's
+        roll-outs): the same candidates in the same order."""
+        cc, sc = c * c, s * c
+        a0, a1 = cc * u1 - sc * u2, sc * u1 + cc * u2
+        beta = a0 * c0 + a1 * c1
+        gamma = a0 * a0 + a1 * a1
+        gb0, gb1 = grad_beta
+        if gamma == 0.0:
+            return -gb0 / alpha_, -gb1 / alpha_
+        d = max(alpha_ * gamma - beta * beta, 1e-300)
+        n_p = b0 / c + big_x * s / cc
+        n_q = -b1 / c + big_y * s / cc
+        k_g, k_h = self.guide_ratio, self.hinge_ratio
+        sp0, sq0 = a0 / c, -a1 / c
+
+        def power(w: float) -> float:
+            base = math.sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
+            return base + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w)) + k_h * abs(w)
+
+        w = -sp0 / n_p
+        best, grad = power(w), (-(cc / c) / n_p, (sc / c) / n_p)
+        w = -sq0 / n_q
+        if (pw := power(w)) < best:
+            best, grad = pw, ((sc / c) / n_q, (cc / c) / n_q)
+        if k_h > 0.0 and (pw := power(0.0)) < best:
+            best, grad = pw, (0.0, 0.0)
+        gg0, gg1 = 2 * (cc * a0 + sc * a1), 2 * (-sc * a0 + cc * a1)
+        gd0, gd1 = alpha_ * gg0 - 2 * beta * gb0, alpha_ * gg1 - 2 * beta * gb1
+        for kappa in _kappas(k_g, k_h, n_p, n_q):
+            room = alpha_ - kappa * kappa
+            if room <= 0.0:
+                continue
+            w = (-beta - kappa * math.sqrt(d / room)) / alpha_
+            if (pw := power(w)) < best:
+                half = kappa / (2 * math.sqrt(d * room))
+                best, grad = pw, ((-gb0 - half * gd0) / alpha_, (-gb1 - half * gd1) / alpha_)
+        return grad
+
+
+def _kappas(k_g: float, k_h: float, n_p: float, n_q: float) -> list[float]:
+    """The kinks' slopes k_g (+-n_P +-n_Q) (+-k_h) of ``DissipationModel``, each
+    sign pattern once (the hinge's only when it has friction)."""
+    out = [k_g * (sp * n_p + sq * n_q) for sp in (1.0, -1.0) for sq in (1.0, -1.0)]
+    return [k + sh * k_h for k in out for sh in (1.0, -1.0)] if k_h > 0.0 else out
 
 
 def make_model(name: str, g: StageGeometry = GEOMETRY) -> PassiveModel:
@@ -204,35 +360,50 @@ def paper_eq6_theta_rate(pose: Pose, u, g: StageGeometry = GEOMETRY) -> float:
 
 
 def pose_rate(
-    model: PassiveModel, pose: Pose, u, alpha: float | None = None, g: StageGeometry = GEOMETRY
+    model: PassiveModel,
+    pose: Pose,
+    u,
+    alpha: float | None = None,
+    g: StageGeometry = GEOMETRY,
+    direction=None,
 ) -> np.ndarray:
-    """[xdot_O, ydot_O, thetadot] for tip velocities u = [u1, u2] (Eq. 5 + model)."""
+    """[xdot_O, ydot_O, thetadot] for tip velocities u = [u1, u2] (Eq. 5 + model).
+    ``direction``: the tip velocities at which a direction-dependent G_theta is
+    taken (default u; ``rk4_step_jacobians`` passes the move's u with unit u)."""
     u = np.asarray(u, float)
-    return np.array(_pose_rate_terms(model, pose, u[0], u[1], alpha, g))
+    d = u if direction is None else np.asarray(direction, float)
+    return np.array(_pose_rate_terms(model, pose, u[0], u[1], alpha, g, (d[0], d[1])))
 
 
-def _pose_rate_terms(model: PassiveModel, pose: Pose, u1, u2, alpha: float | None, g: StageGeometry):
+def _pose_rate_terms(
+    model: PassiveModel, pose: Pose, u1, u2, alpha: float | None, g: StageGeometry, direction=None
+):
     """``pose_rate``'s three entries, for u1, u2 given apart."""
     th = pose.theta
-    return _rate_entries(model, pose.x, pose.y, th, np.cos(th), np.sin(th), np.tan(th), u1, u2, alpha, g)
+    return _rate_entries(
+        model, pose.x, pose.y, th, np.cos(th), np.sin(th), np.tan(th), u1, u2, alpha, g, direction
+    )
 
 
-def _rate_entries(model: PassiveModel, x, y, th, c, s, t, u1, u2, alpha: float | None, g: StageGeometry):
+def _rate_entries(
+    model: PassiveModel, x, y, th, c, s, t, u1, u2, alpha: float | None, g: StageGeometry, direction=None
+):
     """``_pose_rate_terms`` at x_O, y_O, theta with C, S, T of theta given: the one
     copy of Eq. 5 + the model's G_theta."""
-    g0, g1 = model.gain_terms(x, y, th, c, alpha)
+    g0, g1 = model.gain_terms(x, y, th, c, alpha, (u1, u2) if direction is None else direction)
     thetadot = g0 * u1 + g1 * u2
     cc, sc, b0, b1 = _tip_entries(x, y, c, s, t, g)  # A = [[cc, -sc], [sc, cc]], b (Eq. 5)
     return cc * u1 + -sc * u2 + b0 * thetadot, sc * u1 + cc * u2 + b1 * thetadot, thetadot
 
 
-def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY) -> np.ndarray:
+def rate_matrix(model: PassiveModel, pose: Pose, g: StageGeometry = GEOMETRY, u=None) -> np.ndarray:
     """F (3x2): [xdot_O, ydot_O, thetadot] = F u, i.e. [[A + b G_theta], [G_theta]]
     with A, b of Eq. 5 (``tip_map``) and G_theta of the model [m/m, rad/m], at one
-    pose of floats (for a batch: ``tip_map`` and ``PassiveModel.theta_gains``)."""
+    pose of floats (for a batch: ``tip_map`` and ``PassiveModel.theta_gains``);
+    G_theta taken at tip velocities ``u`` for a direction-dependent model."""
     x, y, th = pose.x, pose.y, pose.theta
     c = float(np.cos(th))  # the trigonometry once (the loop's controllers call this every tick)
-    g0, g1 = model.gain_terms(x, y, th, c)
+    g0, g1 = model.gain_terms(x, y, th, c, None, u)
     cc, sc, b0, b1 = _tip_entries(x, y, c, float(np.sin(th)), float(np.tan(th)), g)  # A, b (Eq. 5)
     return np.array([[cc + b0 * g0, -sc + b0 * g1], [sc + b1 * g0, cc + b1 * g1], [g0, g1]])
 
@@ -321,7 +492,8 @@ def rk4_step_jacobians(
     The chain rule through the stages of ``_rk4_step``, k_i = f(q_i, u) at
     q_1 = p, q_2 = p + h/2 k_1, q_3 = p + h/2 k_2, q_4 = p + h k_3:
     dk_i = A_i dq_i + F_i du, with F_i = [f(q_i, e_1), f(q_i, e_2)] (f is linear
-    in u) and A_i = df/dpose at q_i by central differences
+    in u; a direction-dependent G_theta is taken at the move's u, where it is
+    dthetadot/du) and A_i = df/dpose at q_i by central differences
     (``pose_difference_steps``). The stages are evaluated by ``_rk4_step``
     itself, each as one batched ``pose_rate`` call on 9 N poses.
     """
@@ -335,8 +507,10 @@ def rk4_step_jacobians(
     slopes: list[np.ndarray] = []  # A_i, (N, 3, 3)
     rates: list[np.ndarray] = []  # F_i, (N, 3, 2)
 
+    direction = np.broadcast_to(u[:, None], uu.shape)  # a direction-dependent G_theta at the move's u
+
     def f(q: np.ndarray) -> np.ndarray:  # k_i, recording A_i and F_i on the way
-        out = pose_rate(model, Pose(*(q[:, None] + offsets[:, :, None])), uu, g=g)
+        out = pose_rate(model, Pose(*(q[:, None] + offsets[:, :, None])), uu, g=g, direction=direction)
         slopes.append(((out[:, :3] - out[:, 3:6]) / (2 * step[:, None])).transpose(2, 0, 1))
         rates.append(out[:, 7:9].transpose(2, 0, 1))
         return out[:, 6]
