@@ -18,7 +18,7 @@ from stage_twin.kinematics import (
     rk4_step_jacobians,
     tip_map,
 )
-from stage_twin.params import GEOMETRY, FrictionParams, TwinParams
+from stage_twin.params import GEOMETRY, CableParams, FrictionParams, TwinParams
 from stage_twin.plant.twin import Twin
 
 SPIN = FrictionParams().spin_radius
@@ -208,3 +208,87 @@ def test_pose_rate_takes_a_direction_apart_from_the_velocity():
         + pose_rate(model, pose, np.array([0.0, 1.0]), direction=u) * u[1]
     )
     assert np.allclose(at_u, unit, rtol=1e-12, atol=0)
+
+
+def _cable_line() -> tuple[tuple[float, float], tuple[float, float]]:
+    """The cable's clamp in {B} [m] and the unit direction in {W} from it to the
+    anchor at home (``CableParams``' routing): where and along what it pulls."""
+    cable = CableParams()
+    ax, ay = cable.attach_home()
+    dx, dy = cable.anchor_x - ax, cable.anchor_y - ay
+    n = math.hypot(dx, dy)
+    return (cable.attach_x, cable.attach_y), (dx / n, dy / n)
+
+
+def _strokes(model, start: np.ndarray, stroke: float, n: int) -> np.ndarray:
+    pose = start
+    for _ in range(n):
+        for d in ((stroke, 0.0), (-stroke, 0.0)):
+            pose = integrate_path(model, pose, np.array(d), 1.0, 40)[-1]
+    return pose
+
+
+def test_a_pull_on_the_stage_makes_a_back_and_forth_creep_towards_it_and_none_without():
+    """Without a force w is odd in u: a stroke and its return cancel. With the
+    typical cable's 5 mN preload along its line (0.024 mu N at mu 0.15) the
+    same five strokes creep the stage, and the creep reverses with the force."""
+    point, (dx, dy) = _cable_line()
+    pull = 5e-3 / (0.15 * GEOMETRY.mass * 9.81)
+    home = np.zeros(3)
+    free = DissipationModel(guide_ratio=0.048, spin_radius=SPIN)
+    assert np.abs(_strokes(free, home, 0.5e-3, 5)).max() < 1e-9
+    pulled = _strokes(
+        DissipationModel(
+            guide_ratio=0.048, spin_radius=SPIN, force=(pull * dx, pull * dy), force_point=point
+        ),
+        home,
+        0.5e-3,
+        5,
+    )
+    pushed = _strokes(
+        DissipationModel(
+            guide_ratio=0.048, spin_radius=SPIN, force=(-pull * dx, -pull * dy), force_point=point
+        ),
+        home,
+        0.5e-3,
+        5,
+    )
+    assert np.hypot(*pulled[:2]) > 20e-6
+    assert np.allclose(pulled, -pushed, rtol=0.1, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_the_twins_creep_under_the_cable_preload_is_least_dissipation_with_the_pull():
+    """The twin with the typical cable, five strokes of +0.5 mm and back on the
+    x_Q tip at 1 mm/s from home: -41 um in x and y (``tests/test_creep.py``).
+    The dissipation model with the preload as a constant force along the
+    cable's line at its clamp: -46 um; within 20 % of the twin's."""
+    params = dataclasses.replace(TwinParams(), cable=CableParams.typical())
+    twin = Twin(params)
+    twin.set_pose(Pose(0.0, 0.0, 0.0))
+    period = params.substeps * params.timestep
+    for _ in range(round(0.5 / period)):
+        twin.step((0.0, 0.0))
+    p0 = twin.pose().as_array()
+    n = round(0.5e-3 / 1e-3 / period)
+    for _ in range(5):
+        for v in (1e-3, -1e-3):
+            for _ in range(n):
+                twin.step((v, 0.0))
+    for _ in range(round(1.0 / period)):
+        twin.step((0.0, 0.0))
+    creep_twin = twin.pose().as_array() - p0
+    f = params.friction
+    mu_n = f.stage_base_mu * GEOMETRY.mass * 9.81
+    point, (dx, dy) = _cable_line()
+    pull = params.cable.preload / mu_n
+    model = DissipationModel(
+        guide_ratio=f.guide_force / mu_n,
+        spin_radius=SPIN,
+        hinge_ratio=2 * f.hinge_torque / mu_n,
+        force=(pull * dx, pull * dy),
+        force_point=point,
+    )
+    creep_model = _strokes(model, p0, 0.5e-3, 5) - p0
+    assert creep_twin[0] < -30e-6 and creep_twin[1] < -30e-6
+    assert np.allclose(creep_model[:2], creep_twin[:2], rtol=0.2, atol=0)

@@ -210,6 +210,16 @@ class DissipationModel:
     the least of those candidates is the answer. With k_g = k_h = 0 this is
     ``PhysicalModel(rho=r)``.
 
+    A constant external ``force`` on the stage (in {W}, in units of mu N; the
+    fiber cable's preload) applied at ``force_point`` (in {B} [m]) does work
+    at the rate F . v_point = F . (A u + w c_F) (c_F = b + R'(theta) point_B),
+    and the motion minimises P(w) - F . c_F w: the kinks' slopes shift by
+    e = F . c_F. Then w is no longer odd in u, so a back-and-forth of the tips
+    creeps the stage along the passive DoF towards the force (measured on
+    the twin at home, five strokes of +0.5 mm and back on one tip with the
+    typical 5 mN preload: -41 um in x and y; this model -46 um;
+    ``docs/controller.md``, "The creep").
+
     w is homogeneous of degree 1 in u but not linear, so ``gain_terms`` takes
     the tip velocities' direction ``u`` and returns the gradient dw/du there:
     w = G . u (Euler) and d thetadot / du = G, what the planner's Jacobians
@@ -224,10 +234,15 @@ class DissipationModel:
         guide_ratio: float = 0.0,
         spin_radius: float = 0.3826 * 112e-3,
         hinge_ratio: float = 0.0,
+        force: tuple[float, float] = (0.0, 0.0),
+        force_point: tuple[float, float] = (0.0, 0.0),
     ):
         self.g = g
         self.guide_ratio, self.hinge_ratio = float(guide_ratio), float(hinge_ratio)
         self.rho2 = float(spin_radius) ** 2
+        self.force = (float(force[0]), float(force[1]))
+        self.force_point = (float(force_point[0]), float(force_point[1]))
+        self._plain = self.guide_ratio == 0.0 and self.hinge_ratio == 0.0 and self.force == (0.0, 0.0)
 
     def theta_gains(self, pose: Pose, alpha: float | None = None, u=None) -> np.ndarray:
         return np.array(self.gain_terms(pose.x, pose.y, pose.theta, np.cos(pose.theta), alpha, u))
@@ -243,11 +258,13 @@ class DissipationModel:
         cc, sc = c * c, s * c  # A = [[cc, -sc], [sc, cc]]
         alpha_ = c0 * c0 + c1 * c1 + self.rho2
         grad_beta = (cc * c0 + sc * c1, -sc * c0 + cc * c1)  # A^T c
-        if u is None or (self.guide_ratio == 0.0 and self.hinge_ratio == 0.0):
+        if u is None or self._plain:
             return -grad_beta[0] / alpha_, -grad_beta[1] / alpha_
+        (fx, fy), (px, py) = self.force, self.force_point
+        e = fx * (b0 + s * px - c * py) + fy * (b1 - c * px - s * py)  # F . d v_point / d w
         u1, u2 = u
         if one and isinstance(u1, float) and isinstance(u2, float):
-            return self._one(float(c), s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2)
+            return self._one(float(c), s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2, e)
         a0, a1 = cc * u1 - sc * u2, sc * u1 + cc * u2  # A u
         beta = a0 * c0 + a1 * c1
         gamma = a0 * a0 + a1 * a1
@@ -266,7 +283,7 @@ class DissipationModel:
         for sp in (1.0, -1.0):
             for sq in (1.0, -1.0):
                 for sh in (1.0, -1.0):
-                    kappa = k_g * (sp * n_p + sq * n_q) + k_h * sh
+                    kappa = k_g * (sp * n_p + sq * n_q) + k_h * sh - e
                     balance = kappa * kappa < alpha_  # else the kinks' slopes outweigh the smooth part
                     room = np.where(balance, alpha_ - kappa * kappa, 1.0)
                     root = np.sqrt(d / room)
@@ -282,6 +299,7 @@ class DissipationModel:
             np.sqrt(np.maximum(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
             + k_g * (np.abs(s_p) + np.abs(s_q))
             + k_h * np.abs(w)
+            - e * w
         )
         best = np.nanargmin(np.where(np.isnan(power), np.inf, power), axis=0)
         g_all = np.array([np.broadcast_arrays(*gr) for gr in grads])  # (11, 2, ...)
@@ -291,7 +309,7 @@ class DissipationModel:
         g1 = np.where(still, -grad_beta[1] / alpha_, pick[1])
         return g0, g1
 
-    def _one(self, c, s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2) -> tuple[float, float]:
+    def _one(self, c, s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2, e) -> tuple[float, float]:
         """``gain_terms`` for one pose of floats, in plain floats (the planner's
         roll-outs): the same candidates in the same order."""
         cc, sc = c * c, s * c
@@ -309,7 +327,7 @@ class DissipationModel:
 
         def power(w: float) -> float:
             base = math.sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
-            return base + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w)) + k_h * abs(w)
+            return base + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w)) + k_h * abs(w) - e * w
 
         w = -sp0 / n_p
         best, grad = power(w), (-(cc / c) / n_p, (sc / c) / n_p)
@@ -320,7 +338,7 @@ class DissipationModel:
             best, grad = pw, (0.0, 0.0)
         gg0, gg1 = 2 * (cc * a0 + sc * a1), 2 * (-sc * a0 + cc * a1)
         gd0, gd1 = alpha_ * gg0 - 2 * beta * gb0, alpha_ * gg1 - 2 * beta * gb1
-        for kappa in _kappas(k_g, k_h, n_p, n_q):
+        for kappa in _kappas(k_g, k_h, n_p, n_q, e):
             room = alpha_ - kappa * kappa
             if room <= 0.0:
                 continue
@@ -331,10 +349,10 @@ class DissipationModel:
         return grad
 
 
-def _kappas(k_g: float, k_h: float, n_p: float, n_q: float) -> list[float]:
-    """The kinks' slopes k_g (+-n_P +-n_Q) (+-k_h) of ``DissipationModel``, each
-    sign pattern once (the hinge's only when it has friction)."""
-    out = [k_g * (sp * n_p + sq * n_q) for sp in (1.0, -1.0) for sq in (1.0, -1.0)]
+def _kappas(k_g: float, k_h: float, n_p: float, n_q: float, e: float) -> list[float]:
+    """The kinks' slopes k_g (+-n_P +-n_Q) (+-k_h) - e of ``DissipationModel``,
+    each sign pattern once (the hinge's only when it has friction)."""
+    out = [k_g * (sp * n_p + sq * n_q) - e for sp in (1.0, -1.0) for sq in (1.0, -1.0)]
     return [k + sh * k_h for k in out for sh in (1.0, -1.0)] if k_h > 0.0 else out
 
 
