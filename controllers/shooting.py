@@ -330,11 +330,16 @@ class ShootingController:
         moves = self._correction(mean, err)
         if moves is None:
             return np.zeros(2)  # no plan within the limits: stand still (the loop times out)
+        self._enqueue(moves)
+        return self._queue.popleft()
+
+    def _enqueue(self, moves: np.ndarray) -> None:
+        """Queue the tick velocities of ``moves``: whole ticks at <= the speed
+        per move, so each move is exact."""
         v = min(self.config.speed, self.max_speed)
-        for d in moves:  # whole ticks at <= v per move, so each move is exact
+        for d in moves:
             n = max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period)))
             self._queue.extend([d / (n * self.period)] * n)
-        return self._queue.popleft()
 
     def _correction(self, mean: Pose, err: np.ndarray) -> np.ndarray | None:
         """This round's tip displacements from the averaged pose ``mean`` with

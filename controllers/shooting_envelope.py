@@ -391,6 +391,12 @@ class EnvelopeConfig(PathShootingConfig):
     the model the loop gives (``--model``)."""
     fit_guide_ratio: bool = True
     """Fit the ratio on the way (``controllers.friction_fit``) and plan with it."""
+    ramp_time: float = 0.05
+    """Each move's tip velocity ramps up and down over this time [s]. A step
+    from +2 to -2 mm/s within a tick asks 0.4 m/s^2 of the 0.142 kg stage,
+    57 mN, near the stage-base friction at mu 0.05 (70 mN): five
+    back-and-forths of 0.5 mm on both tips there creep the twin 5.8 um with
+    steps and 0.12 um with 50 ms ramps (``tests/test_shooting_envelope.py``)."""
     creep_noise: float = 0.33e-6
     """Noise of a dither's measured creep [m]: the difference of two averaged
     poses (~0.05 um each, ``ShootingConfig.average_ticks``); rates within
@@ -398,6 +404,9 @@ class EnvelopeConfig(PathShootingConfig):
 
     def validate(self) -> EnvelopeConfig:
         super().validate()
+        r = self.ramp_time
+        if not (isinstance(r, (int, float)) and math.isfinite(r) and 0 <= r <= 1.0):
+            raise ParameterError(f"shooting_envelope.ramp_time = {r!r} s must be 0 to 1")
         k = self.guide_ratio
         if k is not None and not (isinstance(k, (int, float)) and math.isfinite(k) and 0 <= k <= 10):
             raise ParameterError(f"shooting_envelope.guide_ratio = {k!r} must be none or 0 to 10")
@@ -432,6 +441,18 @@ class EnvelopeConfig(PathShootingConfig):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
                 raise ParameterError(f"shooting_envelope.{name} = {v!r} must be in (0, {hi:g}]")
         return self
+
+
+def ramp_shape(n: int, ramp: int) -> np.ndarray:
+    """n tick weights summing to n: 1 in the middle, linear over ``ramp`` ticks
+    at each end (at most n / 2), so a move of n ticks starts and ends slowly
+    and still moves exactly its displacement. ``ramp`` 0: all ones."""
+    r = min(ramp, n // 2)
+    if r <= 0:
+        return np.ones(n)
+    i = np.arange(n) + 0.5
+    w = np.minimum(1.0, np.minimum(i, n - i) / r)
+    return w * (n / float(w.sum()))
 
 
 def _travel(moves: np.ndarray) -> float:
@@ -470,8 +491,8 @@ class EnvelopeController(PathShootingController):
         """Predicted pose before each tick of the plan, and at its end."""
         self._moves: list[np.ndarray] = []
         """The plan being moved: its tip displacements [m]."""
-        self._ticks: list[int] = []
-        """Ticks of each of ``_moves``."""
+        self._shapes: list[np.ndarray] = []
+        """Each of ``_moves``' share per tick (``_tick_plan``)."""
         self._goal: Pose | None = None
         self._envelope: tuple[float, float] | None = None
         """theta [rad] every plan of the move keeps to (``theta_envelope`` of the
@@ -810,35 +831,47 @@ class EnvelopeController(PathShootingController):
 
     # -- tracking -----------------------------------------------------------------------------
 
-    def _tick_plan(self, moves: np.ndarray) -> tuple[list[np.ndarray], list[int]]:
-        """Each move's tick velocity and tick count, at <= the plan speed (as ``shooting``)."""
+    def _tick_plan(self, moves: np.ndarray) -> list[np.ndarray]:
+        """Each move's share per tick (``ramp_shape``: n weights summing to n,
+        ramped over ``ramp_time`` at each end), at <= the plan speed per tip."""
         v = min(self.config.speed, self.max_speed)
-        ticks = [max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period))) for d in moves]
-        return [d / (n * self.period) for d, n in zip(moves, ticks)], ticks
+        ramp = round(self.config.ramp_time / self.period)
+        return [
+            ramp_shape(max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period))) + ramp, ramp)
+            for d in moves
+        ]
+
+    def _enqueue(self, moves: np.ndarray) -> None:
+        """Queue the tick velocities of ``moves``, each ramped up and down
+        (``_tick_plan``)."""
+        for d, shape in zip(moves, self._tick_plan(moves), strict=True):
+            self._queue.extend(np.outer(shape, d / (len(shape) * self.period)))
 
     def _arm(self, start: Pose, moves: np.ndarray) -> None:
         """Remember the plan and the pose the model predicts before each of its
-        ticks (linear between the 0.5 mm substeps of its roll-out)."""
-        _, ticks = self._tick_plan(moves)
+        ticks (at the share of each move done, linear between the 0.5 mm
+        substeps of its roll-out)."""
+        shapes = self._tick_plan(moves)
         paths = _paths(self.model, start.as_array(), moves, self.geometry)
         expected = []
-        for path, n in zip(paths, ticks):
-            at = np.arange(n) / n * (len(path) - 1)
+        for path, shape in zip(paths, shapes, strict=True):
+            n = len(shape)
+            at = (np.cumsum(shape) - shape) / n * (len(path) - 1)
             idx = np.arange(len(path))
             expected.append(np.column_stack([np.interp(at, idx, path[:, j]) for j in range(3)]))
         self._expected = list(np.concatenate([*expected, paths[-1][-1:]]))
-        self._moves, self._ticks = list(moves), ticks
+        self._moves, self._shapes = list(moves), shapes
 
     def _remaining(self) -> np.ndarray:
         """The tip displacements of the plan not yet sent [m], split so that there
         are at least ``segments`` of them (a split move follows the same path)."""
         left = len(self._queue)
         rest: list[np.ndarray] = []
-        for d, n in zip(reversed(self._moves), reversed(self._ticks)):
+        for d, shape in zip(reversed(self._moves), reversed(self._shapes)):
             if left <= 0:
                 break
-            k = min(n, left)
-            rest.insert(0, d * (k / n))
+            k = min(len(shape), left)
+            rest.insert(0, d * (float(shape[len(shape) - k :].sum()) / len(shape)))
             left -= k
         while len(rest) < self.config.segments:
             i = int(np.argmax([np.abs(d).max() for d in rest]))
@@ -871,9 +904,7 @@ class EnvelopeController(PathShootingController):
         self.replanned += 1
         self._last = None  # this round teaches no bracket gain
         self._queue.clear()
-        velocities, ticks = self._tick_plan(plan.moves)
-        for u, n in zip(velocities, ticks):
-            self._queue.extend([u] * n)
+        self._enqueue(plan.moves)
         self._arm(pose, plan.moves)
 
 

@@ -193,3 +193,63 @@ def test_a_target_no_other_test_names():
     r = run_move(MoveConfig(target=target, controller="shooting_envelope"), seed=1)
     assert r.outcome == "settled", r.reason
     assert np.abs(r.final_true - target.as_array())[:2].max() < 0.15e-6
+
+
+def test_moves_ramp_up_and_down_and_still_move_exactly_their_displacement():
+    """Each queued move: its ticks sum to the move, no tip faster than the
+    plan speed, and the first and last ticks at a tenth of the peak or less
+    (50 ms ramps at 100 Hz: 5 ticks)."""
+    c = _controller()
+    c.reset(Pose(0.0, 0.0, 0.0))
+    moves = np.array([[0.5e-3, 0.2e-3], [-1.3e-3, 0.9e-3], [30e-6, -10e-6]])
+    c._enqueue(moves)
+    ticks = np.array(c._queue)
+    period, v = c.period, c.config.speed
+    start = 0
+    for d, shape in zip(moves, c._tick_plan(moves), strict=True):
+        u = ticks[start : start + len(shape)]
+        start += len(shape)
+        assert np.allclose(u.sum(axis=0) * period, d, rtol=1e-12, atol=1e-18)
+        assert np.abs(u).max() <= v * (1 + 1e-12)
+        peak = np.abs(u).max()
+        assert np.abs(u[0]).max() <= 0.1 * peak + 1e-18 or len(shape) < 10
+    assert start == len(ticks)
+    assert np.allclose(se.ramp_shape(7, 0), 1.0)
+    assert math.isclose(se.ramp_shape(40, 5).sum(), 40.0, rel_tol=1e-12)
+
+
+def test_ramped_strokes_do_not_creep_the_low_friction_twin():
+    """Five back-and-forths of 0.5 mm on both tips at mu 0.05 (no cable), each
+    tip at 2 mm/s: with velocity steps the stage's inertia (0.4 m/s^2 at each
+    reversal against 70 mN of friction) creeps it 5.8 um; ramped as the
+    controller ramps them, 0.12 um (asserted: under a tenth)."""
+    params = dataclasses.replace(
+        TwinParams(), friction=dataclasses.replace(TwinParams().friction, stage_base_mu=0.05)
+    )
+    c = _controller()
+    c.reset(Pose(0.0, 0.0, 0.0))
+    strokes = np.array([[0.5e-3, 0.5e-3], [-0.5e-3, -0.5e-3]] * 5)
+
+    def creep(ramped: bool) -> float:
+        from stage_twin.plant.twin import Twin
+
+        twin = Twin(params)
+        twin.set_pose(Pose.from_user(30, -30, 0.5))
+        period = params.substeps * params.timestep
+        for _ in range(round(0.5 / period)):
+            twin.step((0.0, 0.0))
+        p0 = twin.pose().as_array()
+        c._queue.clear()
+        if ramped:
+            c._enqueue(strokes)
+        else:
+            se.ShootingController._enqueue(c, strokes)
+        for u in list(c._queue):
+            twin.step((float(u[0]), float(u[1])))
+        for _ in range(round(1.0 / period)):
+            twin.step((0.0, 0.0))
+        return float(np.hypot(*(twin.pose().as_array() - p0)[:2]))
+
+    stepped, ramped = creep(False), creep(True)
+    assert stepped > 1.0e-6
+    assert ramped < 0.1 * stepped
