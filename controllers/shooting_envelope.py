@@ -46,6 +46,12 @@ same guard as ``shooting_path`` near a range end):
   is fitted on the way from the estimates. On Exp 2 with 0.02 N guides a
   loop planned for +16 um along w moved the twin +45 um; this model predicts
   +45 um, the physical model +16 um. The fitted ratio is in ``describe``.
+* **Moves the twin can follow quasi-statically**: each move's tip velocity
+  ramps up and down over ``ramp_time`` (a velocity step at a reversal asks
+  the stage for 57 mN of inertial force, near its friction at mu 0.05),
+  and in corrections a tip that reverses first takes up its lost motion
+  (``tip_backlash``: the servo's deflection under the friction load flips,
+  3.2 um of x_Q at mu 1.0), measured from the commands and the encoders.
 * **The creep along the passive direction** (``controllers.creep``): with
   a lateral force on the stage (the cable's preload) every back-and-forth
   of the tips creeps the stage along w towards the force, -12 um per mm of
@@ -397,6 +403,9 @@ class EnvelopeConfig(PathShootingConfig):
     57 mN, near the stage-base friction at mu 0.05 (70 mN): five
     back-and-forths of 0.5 mm on both tips there creep the twin 5.8 um with
     steps and 0.12 um with 50 ms ramps (``tests/test_shooting_envelope.py``)."""
+    backlash: bool = True
+    """Take up each tip's lost motion when it reverses (``_enqueue``): the
+    servo's compliance under the friction load, measured from the encoders."""
     creep_noise: float = 0.33e-6
     """Noise of a dither's measured creep [m]: the difference of two averaged
     poses (~0.05 um each, ``ShootingConfig.average_ticks``); rates within
@@ -455,6 +464,20 @@ def ramp_shape(n: int, ramp: int) -> np.ndarray:
     return w * (n / float(w.sum()))
 
 
+BACKLASH_MOTION = 0.01e-6
+"""A tip moving less than this in a move [m] keeps its direction (no reversal)."""
+
+BACKLASH_LIMIT = 20e-6
+"""The lost motion taken up is held below this [m] (3.2 um measured at mu 1.0)."""
+
+
+def _tips(pose: Pose, g: StageGeometry) -> np.ndarray:
+    """[x_Q, y_P] [m] of ``pose`` (``geometry.tips_from_pose``, in floats)."""
+    big_x, big_y = pose.x - g.d_x, g.d_y - pose.y
+    t = math.tan(pose.theta)
+    return np.array([pose.x - big_y * t, pose.y - big_x * t])
+
+
 def _travel(moves: np.ndarray) -> float:
     """Tip travel [m] of a plan of straight tip displacements (k x 2)."""
     return float(np.hypot(moves[:, 0], moves[:, 1]).sum())
@@ -475,6 +498,15 @@ class EnvelopeController(PathShootingController):
         self.replanned = 0
         """Moves replanned on the way since ``reset``."""
         self._lo_hi = (self.bounds[0].tolist(), self.bounds[1].tolist())
+        self.tip_backlash = np.full(2, math.nan)
+        """Each tip's lost motion at a reversal [m] (x_Q, y_P), once measured."""
+        self._sent = np.zeros(2)
+        """The tip displacement commanded since the first estimate [m]."""
+        self._tips0: np.ndarray | None = None
+        self._last_dir = np.zeros(2)
+        """Each tip's direction of motion in the last move that moved it (0: none yet)."""
+        self._lag_after = {1.0: np.full(2, math.nan), -1.0: np.full(2, math.nan)}
+        """Commanded minus encoder displacement at rest after moving each way [m]."""
         self.friction_fit = GuideFrictionFit(self.geometry) if config.fit_guide_ratio else None
         """The guides' friction ratio fitted on the way (kept over moves: the same stage)."""
         if config.guide_ratio is not None:
@@ -482,7 +514,14 @@ class EnvelopeController(PathShootingController):
 
     def describe(self) -> dict[str, Any]:
         ratio = self.model.guide_ratio if isinstance(self.model, DissipationModel) else math.nan
-        return {**super().describe(), "replanned": self.replanned, "guide_ratio": ratio}
+        bx, by = (float(b) for b in self.tip_backlash)
+        return {
+            **super().describe(),
+            "replanned": self.replanned,
+            "guide_ratio": ratio,
+            "backlash_x_q_m": bx,
+            "backlash_y_p_m": by,
+        }
 
     def reset(self, target: Pose) -> None:
         super().reset(target)
@@ -522,6 +561,8 @@ class EnvelopeController(PathShootingController):
 
     def update(self, estimate: Estimate, t: float) -> np.ndarray:
         pose = estimate.pose
+        if self._tips0 is None:
+            self._tips0 = _tips(pose, self.geometry)
         self._fit_friction(pose)
         x, y, th = pose.x, pose.y, pose.theta
         clearance = self._clearance(x, y, th)
@@ -551,6 +592,7 @@ class EnvelopeController(PathShootingController):
             self._last = None  # a large or fallback round teaches no bracket gain
         if expected is not None and st.phase == MOVE and self._goal is not None and self._track:
             u = u + self._feedback(pose, expected)
+        self._sent += u * self.period
         return u
 
     def _clearance(self, x: float, y: float, th: float) -> float:
@@ -596,6 +638,7 @@ class EnvelopeController(PathShootingController):
         it will cause. Large rounds, and every round with ``creep`` off: the
         plan for the aimed goal (``shooting``)."""
         cfg, w, scale = self.config, self._bracket, self._scale
+        self._measure_backlash(mean)
         s_now = float(w @ (mean.as_array() * scale))
         if self._dithered is not None:
             done, s0, expected, travel = self._dithered
@@ -843,9 +886,36 @@ class EnvelopeController(PathShootingController):
 
     def _enqueue(self, moves: np.ndarray) -> None:
         """Queue the tick velocities of ``moves``, each ramped up and down
-        (``_tick_plan``)."""
-        for d, shape in zip(moves, self._tick_plan(moves), strict=True):
-            self._queue.extend(np.outer(shape, d / (len(shape) * self.period)))
+        (``_tick_plan``). Untracked rounds (corrections, dithers) first take up
+        the lost motion of each tip that reverses, alone (``tip_backlash``)."""
+        take_up = self.config.backlash and not self._track
+        for d in moves:
+            turn = np.sign(d) * (np.abs(d) > BACKLASH_MOTION)
+            reversing = (turn != 0) & (turn == -self._last_dir) & np.isfinite(self.tip_backlash)
+            if take_up and reversing.any():
+                pre = np.where(reversing, turn * self.tip_backlash, 0.0)
+                self._queue_move(pre)
+            self._queue_move(d)
+            self._last_dir = np.where(turn != 0, turn, self._last_dir)
+
+    def _queue_move(self, d: np.ndarray) -> None:
+        (shape,) = self._tick_plan(d[None, :])
+        self._queue.extend(np.outer(shape, d / (len(shape) * self.period)))
+
+    def _measure_backlash(self, mean: Pose) -> None:
+        """At rest (a round's averaged pose): commanded minus encoder
+        displacement of each tip, kept by the direction it last moved; the
+        lost motion is the difference between the two directions' (the
+        servo's deflection under the friction load flips at a reversal:
+        measured at mu 1.0, 3.2 um of x_Q; at mu 0.15, 0.5 um)."""
+        if self._tips0 is None:
+            return
+        lag = self._sent - (_tips(mean, self.geometry) - self._tips0)
+        for j in range(2):
+            if self._last_dir[j] != 0:
+                self._lag_after[float(self._last_dir[j])][j] = lag[j]
+        b = self._lag_after[1.0] - self._lag_after[-1.0]
+        self.tip_backlash = np.where(np.isfinite(b), np.clip(b, 0.0, BACKLASH_LIMIT), math.nan)
 
     def _arm(self, start: Pose, moves: np.ndarray) -> None:
         """Remember the plan and the pose the model predicts before each of its

@@ -253,3 +253,51 @@ def test_ramped_strokes_do_not_creep_the_low_friction_twin():
     stepped, ramped = creep(False), creep(True)
     assert stepped > 1.0e-6
     assert ramped < 0.1 * stepped
+
+
+def test_the_lost_motion_of_a_reversing_tip_is_measured_and_taken_up():
+    """At stage-base mu 1.0 the servo's compliance under the friction load
+    swallows 3.2 um of x_Q at each reversal: a -2 um step after moving +x
+    moves the tip 0.0 um. After a move each way the controller has measured
+    the lost motion from its commands and the encoders (2-4 um), and with it
+    taken up, the same -2 um step moves the tip -2 um within 0.3 um."""
+    from stage_twin.plant.twin import Twin
+
+    params = dataclasses.replace(
+        TwinParams(), friction=dataclasses.replace(TwinParams().friction, stage_base_mu=1.0)
+    )
+    period = params.substeps * params.timestep
+
+    def run(backlash: bool) -> tuple[float, np.ndarray]:
+        c = _controller(backlash=backlash)
+        c.reset(Pose(0.0, 0.0, 0.0))
+        twin = Twin(params)
+        twin.set_pose(Pose.from_user(30, -30, 0.5))
+
+        def rest() -> Pose:
+            for _ in range(round(0.5 / period)):
+                twin.step((0.0, 0.0))
+            return twin.pose()
+
+        c._tips0 = se._tips(rest(), G)
+
+        def move(d) -> Pose:
+            c._enqueue(np.array([d]))
+            while c._queue:
+                u = c._queue.popleft()
+                twin.step((float(u[0]), float(u[1])))
+                c._sent += u * period
+            pose = rest()
+            c._measure_backlash(pose)
+            return pose
+
+        for d in ((0.2e-3, 0.0), (-0.2e-3, 0.0), (0.2e-3, 0.0)):
+            before = move(d)
+        after = move((-2e-6, 0.0))
+        return float((se._tips(after, G) - se._tips(before, G))[0]), c.tip_backlash
+
+    moved_without, _ = run(False)
+    moved_with, backlash = run(True)
+    assert abs(moved_without) < 0.3e-6
+    assert 2e-6 < backlash[0] < 4e-6
+    assert abs(moved_with + 2e-6) < 0.3e-6
