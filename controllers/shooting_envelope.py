@@ -406,6 +406,12 @@ class EnvelopeConfig(PathShootingConfig):
     backlash: bool = True
     """Take up each tip's lost motion when it reverses (``_enqueue``): the
     servo's compliance under the friction load, measured from the encoders."""
+    backlash_min: float = 1e-6
+    """Lost motion under this [m] is left to the rounds: measured with the
+    cable (no preload) at +10 deg and the nominal friction, taking up the
+    0.3 um measured there kept the last loops cycling +-0.1-1 um around the
+    target for 60 s (a 0.3 um error of one tip is as large as the loops'
+    own), where the rounds without it settled."""
     creep_noise: float = 0.33e-6
     """Noise of a dither's measured creep [m]: the difference of two averaged
     poses (~0.05 um each, ``ShootingConfig.average_ticks``); rates within
@@ -445,6 +451,7 @@ class EnvelopeConfig(PathShootingConfig):
             ("creep_share", 1.0),
             ("creep_dead_band", 1e-3),
             ("creep_noise", 1e-3),
+            ("backlash_min", 1e-3),
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
@@ -891,7 +898,7 @@ class EnvelopeController(PathShootingController):
         take_up = self.config.backlash and not self._track
         for d in moves:
             turn = np.sign(d) * (np.abs(d) > BACKLASH_MOTION)
-            reversing = (turn != 0) & (turn == -self._last_dir) & np.isfinite(self.tip_backlash)
+            reversing = (turn != 0) & (turn == -self._last_dir) & (self.tip_backlash >= self.config.backlash_min)
             if take_up and reversing.any():
                 pre = np.where(reversing, turn * self.tip_backlash, 0.0)
                 self._queue_move(pre)
