@@ -898,7 +898,9 @@ class EnvelopeController(PathShootingController):
         take_up = self.config.backlash and not self._track
         for d in moves:
             turn = np.sign(d) * (np.abs(d) > BACKLASH_MOTION)
-            reversing = (turn != 0) & (turn == -self._last_dir) & (self.tip_backlash >= self.config.backlash_min)
+            reversing = (
+                (turn != 0) & (turn == -self._last_dir) & (self.tip_backlash >= self.config.backlash_min)
+            )
             if take_up and reversing.any():
                 pre = np.where(reversing, turn * self.tip_backlash, 0.0)
                 self._queue_move(pre)
