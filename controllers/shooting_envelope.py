@@ -471,6 +471,11 @@ def ramp_shape(n: int, ramp: int) -> np.ndarray:
     return w * (n / float(w.sum()))
 
 
+REPLAN_PAUSE = 50
+"""Ticks of the plan moved before a replan that failed its check is tried
+again (0.5 s; measured on Exp 2, every tick's retry cost 40 failed plans,
+5.2 s of wall in a 9 s move, and none passed)."""
+
 BACKLASH_MOTION = 0.01e-6
 """A tip moving less than this in a move [m] keeps its direction (no reversal)."""
 
@@ -544,6 +549,8 @@ class EnvelopeController(PathShootingController):
         """theta [rad] every plan of the move keeps to (``theta_envelope`` of the
         first plan's start and the target), or no further out than its start."""
         self._round_replans = 0
+        self._retry_below = math.inf
+        """Ticks left in the queue under which a failed replan is tried again."""
         self._track = False
         self._fallback = False
         self.creep = CreepModel(self.config.creep_noise)
@@ -588,6 +595,7 @@ class EnvelopeController(PathShootingController):
                 self._track
                 and dev > self.config.track_tolerance
                 and self._round_replans < self.config.replans
+                and len(self._queue) <= self._retry_below
                 and len(self._queue) * self.period * self.config.speed > self.config.replan_above
             ):
                 self._replan(pose)
@@ -872,6 +880,7 @@ class EnvelopeController(PathShootingController):
         self.plans.append(best)
         self._goal = goal
         self._round_replans = 0
+        self._retry_below = math.inf
         # Track (feedback and replans) only the large plans: a correction's loop
         # is answered by the twin with its own bracket gain, which the next
         # round learns; feedback would fight it.
@@ -978,8 +987,10 @@ class EnvelopeController(PathShootingController):
             bracket=self.bracket,
         )
         plan = self._check(pose, goal, moves, error)
-        if plan is None:
+        if plan is None:  # not again for REPLAN_PAUSE ticks (each try costs a plan)
+            self._retry_below = len(self._queue) - REPLAN_PAUSE
             return
+        self._retry_below = math.inf
         self.replanned += 1
         self._last = None  # this round teaches no bracket gain
         self._queue.clear()
