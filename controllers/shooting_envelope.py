@@ -65,11 +65,12 @@ same guard as ``shooting_path`` near a range end):
   the ranges as plans do (``_dither``).
 
 What it does not do (docs/controller.md, docs/robustness.md): settle Exp 2
-and the other +10 deg target with the preloaded cable (the rounds near the
-bracket stall: loops along w no larger than the bracket allows break even
-with the creep they cause); settle on four pads (the loops' answer changes
-sign from round to round); reach targets the bracket covers (at +10 deg, x
-beyond about +0.25 mm).
+with the preloaded cable reliably (1/5 typical, 0/5 at 4x on the paper
+suite: the rounds near the bracket stall, loops along w no larger than the
+bracket allows break even with the creep they cause); settle reliably on
+four pads (10/20: that twin's passive motion is not one patch's least
+dissipation); reach targets the bracket covers (at +10 deg, x beyond about
++0.25 mm).
 
 Chosen defaults (beyond ``PathShootingConfig``'s): theta_margin 0.25 deg;
 bracket_clear 0.5 mm (the twin strays ~0.3 mm from a plan before it is
