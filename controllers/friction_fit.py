@@ -70,20 +70,25 @@ class GuideFrictionFit:
         self.windows = 0
         self._start: tuple[np.ndarray, np.ndarray] | None = None
         self._ticks = 0
+        self._ratio: float | None = None
+        """``ratio``'s answer, computed when a window is counted (the loop asks every tick)."""
+
+    def _ends(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """A window's end: the pose and its tips [x_Q, y_P] [m]."""
+        tips = tips_from_pose(pose, self.g)
+        return pose.as_array(), np.array([tips.x_q, tips.y_p])
 
     def observe(self, pose: Pose, moving: bool) -> None:
         """One tick's estimated pose; ``moving``: the tips are being moved."""
         if not moving:
             self._start = None
             return
-        p = pose.as_array()
-        tips = tips_from_pose(pose, self.g)
-        here = (p, np.array([tips.x_q, tips.y_p]))
         if self._start is None:
-            self._start, self._ticks = here, 0
+            self._start, self._ticks = self._ends(pose), 0
             return
         self._ticks += 1
         if self._ticks >= self.window:
+            here = self._ends(pose)
             self._fit(self._start, here)
             self._start, self._ticks = here, 0
 
@@ -96,11 +101,15 @@ class GuideFrictionFit:
             theta = integrate_pose(model, start[0], d, 1.0, 2, self.g)[2]
             self.misses[i] += ((end[0][2] - theta) * dy) ** 2
         self.windows += 1
+        if self.windows >= self.min_windows:
+            self._ratio = self._least()
 
     def ratio(self) -> float | None:
         """The fitted k_g, or None before ``min_windows`` windows."""
-        if self.windows < self.min_windows:
-            return None
+        return self._ratio
+
+    def _least(self) -> float:
+        """The grid's least sum of misses, refined by the parabola (module doc)."""
         i = int(np.argmin(self.misses))
         if i == 0 or i == len(RATIOS) - 1:
             return RATIOS[i]

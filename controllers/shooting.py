@@ -338,8 +338,12 @@ class ShootingController:
         per move, so each move is exact."""
         v = min(self.config.speed, self.max_speed)
         for d in moves:
-            n = max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period)))
+            n = self._ticks_of(d, v)
             self._queue.extend([d / (n * self.period)] * n)
+
+    def _ticks_of(self, d: np.ndarray, v: float) -> int:
+        """Whole ticks for tip displacement ``d`` [m] with no tip faster than ``v`` [m/s]."""
+        return max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period)))
 
     def _correction(self, mean: Pose, err: np.ndarray) -> np.ndarray | None:
         """This round's tip displacements from the averaged pose ``mean`` with

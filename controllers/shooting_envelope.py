@@ -93,7 +93,7 @@ from typing import Any
 
 import numpy as np
 
-from stage_twin.geometry import Pose, limit_value_jacobian, limit_values
+from stage_twin.geometry import Pose, limit_value_jacobian, limit_values, tips_from_pose
 from stage_twin.kinematics import DissipationModel, PassiveModel, rate_matrix
 from stage_twin.params import GEOMETRY, CableParams, FrictionParams, ParameterError, StageGeometry
 from stage_twin.sensing.observer import Estimate
@@ -485,10 +485,9 @@ BACKLASH_LIMIT = 20e-6
 
 
 def _tips(pose: Pose, g: StageGeometry) -> np.ndarray:
-    """[x_Q, y_P] [m] of ``pose`` (``geometry.tips_from_pose``, in floats)."""
-    big_x, big_y = pose.x - g.d_x, g.d_y - pose.y
-    t = math.tan(pose.theta)
-    return np.array([pose.x - big_y * t, pose.y - big_x * t])
+    """[x_Q, y_P] [m] of ``pose`` (``geometry.tips_from_pose``) as an array."""
+    tips = tips_from_pose(pose, g)
+    return np.array([tips.x_q, tips.y_p])
 
 
 def _travel(moves: np.ndarray) -> float:
@@ -520,7 +519,8 @@ class EnvelopeController(PathShootingController):
         """Each tip's direction of motion in the last move that moved it (0: none yet)."""
         self._lag_after = {1.0: np.full(2, math.nan), -1.0: np.full(2, math.nan)}
         """Commanded minus encoder displacement at rest after moving each way [m]."""
-        self.friction_fit = GuideFrictionFit(self.geometry) if config.fit_guide_ratio else None
+        fit = config.fit_guide_ratio and config.guide_ratio is not None
+        self.friction_fit = GuideFrictionFit(self.geometry) if fit else None
         """The guides' friction ratio fitted on the way (kept over moves: the same stage)."""
         if config.guide_ratio is not None:
             self.model = self._dissipation(config.guide_ratio)
@@ -566,7 +566,7 @@ class EnvelopeController(PathShootingController):
         """Feed the fit a tick and plan with its ratio once it moved by 10 %
         (and 0.002) from the one planned with."""
         fit = self.friction_fit
-        if fit is None or self.config.guide_ratio is None:
+        if fit is None:
             return
         fit.observe(pose, bool(self._queue))
         k = fit.ratio()
@@ -896,10 +896,7 @@ class EnvelopeController(PathShootingController):
         ramped over ``ramp_time`` at each end), at <= the plan speed per tip."""
         v = min(self.config.speed, self.max_speed)
         ramp = round(self.config.ramp_time / self.period)
-        return [
-            ramp_shape(max(1, math.ceil(float(np.max(np.abs(d))) / (v * self.period))) + ramp, ramp)
-            for d in moves
-        ]
+        return [ramp_shape(self._ticks_of(d, v) + ramp, ramp) for d in moves]
 
     def _enqueue(self, moves: np.ndarray) -> None:
         """Queue the tick velocities of ``moves``, each ramped up and down
