@@ -413,6 +413,21 @@ class EnvelopeConfig(PathShootingConfig):
     0.3 um measured there kept the last loops cycling +-0.1-1 um around the
     target for 60 s (a 0.3 um error of one tip is as large as the loops'
     own), where the rounds without it settled."""
+    nudge_below: float = 2e-6
+    """A correction round whose error is under this [m, theta weighted by D_y],
+    and whose theta error would be within half ``tolerance`` once x and y are
+    taken out to first order, is a nudge: for ``nudge_time`` the tips follow
+    a feedback on each tick's estimate (``_nudge``: x and y towards the
+    target, time constant ``nudge_tau``), which takes up the lost motion
+    whatever it is (0: off)."""
+    nudge_time: float = 4.0
+    """How long a nudge lasts [s] before the rounds measure again."""
+    nudge_tau: float = 0.3
+    """Time constant of a nudge [s]: the per-tick noise of the estimate,
+    0.36 um, moves the tips by 0.36 sqrt(period / (2 tau)) = 0.046 um."""
+    nudge_take_up: float = 0.5
+    """Share of a reversing tip's measured lost motion a nudge takes up first
+    (``_start_nudge``; the measured values scatter by a factor of 2 or more)."""
     creep_noise: float = 0.33e-6
     """Noise of a dither's measured creep [m]: the difference of two averaged
     poses (~0.05 um each, ``ShootingConfig.average_ticks``); rates within
@@ -453,10 +468,16 @@ class EnvelopeConfig(PathShootingConfig):
             ("creep_dead_band", 1e-3),
             ("creep_noise", 1e-3),
             ("backlash_min", 1e-3),
+            ("nudge_time", 60.0),
+            ("nudge_tau", 10.0),
+            ("nudge_take_up", 1.0),
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
                 raise ParameterError(f"shooting_envelope.{name} = {v!r} must be in (0, {hi:g}]")
+        n = self.nudge_below
+        if not (isinstance(n, (int, float)) and math.isfinite(n) and 0 <= n <= 1e-3):
+            raise ParameterError(f"shooting_envelope.nudge_below = {n!r} m must be 0 to 0.001")
         return self
 
 
@@ -555,6 +576,13 @@ class EnvelopeController(PathShootingController):
         self._track = False
         self._fallback = False
         self.creep = CreepModel(self.config.creep_noise)
+        self._nudge_left = 0
+        """Ticks of the nudge still to go (``nudge_below``)."""
+        self._nudged = np.zeros(2)
+        """The tip displacement the nudge has commanded [m]."""
+        self._take_up = np.zeros(2)
+        """The nudge's take-up velocities [m/s], sent for its first ``_take_ticks``."""
+        self._take_ticks = 0
         self._dithered: tuple[int, float, float, float] | None = None
         """The last round's dither: pattern, w-coordinate before, creep expected
         from its first-order move, dither travel [m]."""
@@ -581,6 +609,8 @@ class EnvelopeController(PathShootingController):
         self._fit_friction(pose)
         x, y, th = pose.x, pose.y, pose.theta
         clearance = self._clearance(x, y, th)
+        if self._nudge_left > 0:
+            return self._nudge(pose, clearance)
         if self._queue and clearance < self.config.stop_clear:  # shooting_path's guard
             self._queue.clear()
             self._last = None
@@ -609,6 +639,64 @@ class EnvelopeController(PathShootingController):
         if expected is not None and st.phase == MOVE and self._goal is not None and self._track:
             u = u + self._feedback(pose, expected)
         self._sent += u * self.period
+        return u
+
+    def _xy_move(self, pose: Pose, e0: float, e1: float) -> tuple[float, float, float]:
+        """The tip displacement [m] that moves x and y by (e0, e1) to first
+        order (the model's rate matrix at ``pose``, its x, y rows), and the
+        theta change it makes [rad]; zeros where the rows are singular."""
+        (a, b), (c, d), (g0, g1) = rate_matrix(self.model, pose, self.geometry).tolist()
+        det = a * d - b * c
+        if det == 0.0:
+            return 0.0, 0.0, 0.0
+        du0, du1 = (d * e0 - b * e1) / det, (a * e1 - c * e0) / det
+        return du0, du1, g0 * du0 + g1 * du1
+
+    def _start_nudge(self, mean: Pose, err: np.ndarray) -> None:
+        """Begin a nudge (``nudge_below``): a tip that has to reverse first
+        takes up ``nudge_take_up`` of its measured lost motion over 0.1 s
+        (less than all of it, so the take-up alone never moves the tip)."""
+        cfg = self.config
+        du0, du1, _ = self._xy_move(mean, float(err[0]), float(err[1]))
+        turn = np.sign([du0, du1])
+        lost = np.where(np.isfinite(self.tip_backlash), self.tip_backlash, 0.0)
+        take = np.where((turn != 0) & (turn == -self._last_dir), turn * cfg.nudge_take_up * lost, 0.0)
+        self._take_ticks = max(1, round(0.1 / self.period))
+        self._take_up = take / (self._take_ticks * self.period)
+        self._nudge_left = max(1, round(cfg.nudge_time / self.period))
+        self._nudged = np.zeros(2)
+        self._last = None
+        self._goal = None
+        self._track = False
+
+    def _nudge(self, pose: Pose, clearance: float) -> np.ndarray:
+        """One tick of a nudge: the tip velocities that take this tick's x and y
+        error out in ``nudge_tau`` (``_xy_move``; theta is left to the rounds:
+        a nudge starts only when what it leaves of theta is within half the
+        tolerance), after the take-up (``_start_nudge``); at its end each tip
+        that moved keeps the direction it moved."""
+        assert self.target is not None
+        cfg = self.config
+        self._nudge_left -= 1
+        du0, du1, _ = self._xy_move(pose, self._target[0] - pose.x, self._target[1] - pose.y)
+        u = np.array([du0, du1]) / cfg.nudge_tau
+        cap = 0.5 * min(cfg.speed, self.max_speed)
+        norm = math.hypot(u[0], u[1])
+        if norm > cap:
+            u *= cap / norm
+        if self._take_ticks > 0:
+            self._take_ticks -= 1
+            u = u + self._take_up
+        if clearance < cfg.stop_clear:
+            u = np.zeros(2)
+        d = u * self.period
+        self._nudged += d
+        self._sent += d
+        if self._nudge_left == 0:
+            turn = np.sign(self._nudged) * (np.abs(self._nudged) > BACKLASH_MOTION)
+            self._last_dir = np.where(turn != 0, turn, self._last_dir)
+        e = self._target - pose.as_array()
+        self._status = PathShootingStatus(MOVE, e[0], e[1], e[2], self.bracket_gain, clearance)
         return u
 
     def _clearance(self, x: float, y: float, th: float) -> float:
@@ -660,7 +748,13 @@ class EnvelopeController(PathShootingController):
             done, s0, expected, travel = self._dithered
             self.creep.learn(done, s_now - s0 - expected, travel)
             self._dithered = None
-        if not cfg.creep or float(np.linalg.norm(err * scale)) >= cfg.optimise_above:
+        size = float(np.linalg.norm(err * scale))
+        if size < cfg.nudge_below:
+            turned = self._xy_move(mean, float(err[0]), float(err[1]))[2]
+            if abs(float(err[2]) - turned) < 0.5 * cfg.tolerance[1]:
+                self._start_nudge(mean, err)
+                return None  # stand still this tick; the nudge moves from the next
+        if not cfg.creep or size >= cfg.optimise_above:
             return super()._correction(mean, err)
         unknown = self.creep.unknown()
         if unknown is not None:  # measure the creep of that pattern

@@ -301,3 +301,62 @@ def test_the_lost_motion_of_a_reversing_tip_is_measured_and_taken_up():
     assert abs(moved_without) < 0.3e-6
     assert 2e-6 < backlash[0] < 4e-6
     assert abs(moved_with + 2e-6) < 0.3e-6
+
+
+def test_a_small_error_is_nudged_and_a_reversing_tip_takes_up_half_its_lost_motion():
+    """A round with a 1.5 um error in the plane of first-order motions is a
+    nudge (no plan): each tick's tip velocities move x and y to the target
+    in ``nudge_tau`` (the model's x, y rows), after a take-up of half the
+    measured lost motion of the tip that reverses. An error whose theta
+    part the x, y move would leave beyond half the tolerance is not."""
+    from stage_twin.kinematics import rate_matrix
+
+    c = _controller()
+    here = Pose.from_user(30, -30, 0.5)
+    c.reset(here)
+    c._lag_after[-1.0] = np.array([-3e-6, -2e-6])  # at rest: 0 after +, so 3 and 2 um lost
+    c._last_dir = np.array([1.0, 1.0])
+    du = np.array([-1.2e-6, 0.9e-6])  # x_Q reverses, y_P goes on
+    f = rate_matrix(c.model, here, G)
+    goal = here.as_array() + f @ du
+    c.reset(Pose(*goal))
+    c._tips0 = se._tips(here, G)
+    assert c._correction(here, goal - here.as_array()) is None
+    assert np.allclose(c.tip_backlash, [3e-6, 2e-6], atol=1e-15)
+    assert c._nudge_left == round(c.config.nudge_time / c.period)
+    take = c._take_up * c._take_ticks * c.period
+    assert np.allclose(take, [-1.5e-6, 0.0], atol=1e-15)
+    u = c._nudge(here, 1.0) - c._take_up
+    assert np.allclose(u, du / c.config.nudge_tau, rtol=1e-6, atol=1e-12)
+    c.reset(Pose(goal[0], goal[1], goal[2] + 1e-5))  # 5.7e-4 deg more of theta than the move gives
+    assert c._correction(here, c._target - here.as_array()) is not None
+    assert c._nudge_left == 0
+
+
+@pytest.mark.slow
+def test_nudges_settle_the_high_friction_twin_sooner():
+    """At stage-base mu 1.0 on [30 um, -30 um, 0.5 deg], seeds 0-3: with
+    nudges every move settles (measured 24-27 s); without, the same moves
+    take longer on average (measured 30-42 s and one timeout at 60 s)."""
+    params = dataclasses.replace(
+        TwinParams(), friction=dataclasses.replace(TwinParams().friction, stage_base_mu=1.0)
+    )
+
+    def times(nudge_below: float) -> list[float]:
+        out = []
+        for seed in range(4):
+            config = se.EnvelopeConfig(nudge_below=nudge_below)
+            move = MoveConfig(
+                target=Pose.from_user(30, -30, 0.5),
+                controller="shooting_envelope",
+                controller_config=config,
+                twin=params,
+                max_time=60.0,
+            )
+            r = run_move(move, seed=seed)
+            out.append(r.sim_time if r.outcome == "settled" else math.inf)
+        return out
+
+    nudged, plain = times(se.EnvelopeConfig().nudge_below), times(0.0)
+    assert max(nudged) < 32.0, nudged
+    assert sum(plain) > sum(nudged) + 8.0, (plain, nudged)
