@@ -52,6 +52,12 @@ same guard as ``shooting_path`` near a range end):
   and in corrections a tip that reverses first takes up its lost motion
   (``tip_backlash``: the servo's deflection under the friction load flips,
   3.2 um of x_Q at mu 1.0), measured from the commands and the encoders.
+* **Nudges for the last micrometres**: a correction under ``nudge_below``
+  whose theta the x, y move leaves within half the tolerance is closed on
+  each tick's estimate for ``nudge_time`` (``_nudge``), so the lost motion
+  is taken up whatever it is (it scatters from 0.7 to 2.9 um round to
+  round at mu 1.0: the take-up above, open loop, left the rounds walking
+  +-0.1-1.8 um around the target).
 * **The creep along the passive direction** (``controllers.creep``): with
   a lateral force on the stage (the cable's preload) every back-and-forth
   of the tips creeps the stage along w towards the force, -12 um per mm of
@@ -68,7 +74,7 @@ What it does not do (docs/controller.md, docs/robustness.md): settle Exp 2
 with the preloaded cable reliably (1/5 typical, 0/5 at 4x on the paper
 suite: the rounds near the bracket stall, loops along w no larger than the
 bracket allows break even with the creep they cause); settle reliably on
-four pads (10/20: that twin's passive motion is not one patch's least
+four pads (13/20: that twin's passive motion is not one patch's least
 dissipation); reach targets the bracket covers (at +10 deg, x beyond about
 +0.25 mm).
 
@@ -82,6 +88,10 @@ for large plans, shooting's 6 for corrections under ``optimise_above``.
 Creep: dithers of 0.5 mm strokes, at most 24 cycles a round, 85 % of the
 creep needed (a rate 15 % off still leaves the error on the dithers' side);
 measured rates count when beyond 3 x 0.33 um of pose noise per travel.
+Nudges: under 2 um, 4 s each, time constant 0.3 s (the estimate's noise
+then moves the tips 0.046 um), half the measured lost motion taken up
+first (docs/controller.md: 99/100 on the suite's mu 0.5 and 1.0 cells,
+93/100 without).
 """
 
 from __future__ import annotations
@@ -428,6 +438,9 @@ class EnvelopeConfig(PathShootingConfig):
     nudge_take_up: float = 0.5
     """Share of a reversing tip's measured lost motion a nudge takes up first
     (``_start_nudge``; the measured values scatter by a factor of 2 or more)."""
+    skew_above: float = 10e-6
+    """A loop expected to creep at least this much along w [m] teaches the
+    next round what its creep did in the plane (``_creep_skew``)."""
     creep_noise: float = 0.33e-6
     """Noise of a dither's measured creep [m]: the difference of two averaged
     poses (~0.05 um each, ``ShootingConfig.average_ticks``); rates within
@@ -471,6 +484,7 @@ class EnvelopeConfig(PathShootingConfig):
             ("nudge_time", 60.0),
             ("nudge_tau", 10.0),
             ("nudge_take_up", 1.0),
+            ("skew_above", 1e-3),
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= hi):
@@ -583,6 +597,11 @@ class EnvelopeController(PathShootingController):
         self._take_up = np.zeros(2)
         """The nudge's take-up velocities [m/s], sent for its first ``_take_ticks``."""
         self._take_ticks = 0
+        self._loop_creep = 0.0
+        """The creep the last round's loop was expected to cause [m along w] (0: none)."""
+        self._creep_skew: np.ndarray | None = None
+        """What a loop's creep does in the plane beside ``_creep_direction``, per
+        unit of creep along w (x, y, D_y theta; learned from the loops' misses)."""
         self._dithered: tuple[int, float, float, float] | None = None
         """The last round's dither: pattern, w-coordinate before, creep expected
         from its first-order move, dither travel [m]."""
@@ -748,6 +767,12 @@ class EnvelopeController(PathShootingController):
             done, s0, expected, travel = self._dithered
             self.creep.learn(done, s_now - s0 - expected, travel)
             self._dithered = None
+        if self._loop_creep != 0.0:  # what the last loop's creep did in the plane
+            e = err * scale
+            seen = -(e - float(w @ e) * w) / self._loop_creep
+            skew = seen if self._creep_skew is None else 0.5 * (self._creep_skew + seen)
+            self._creep_skew = skew * min(1.0, 1.0 / max(float(np.linalg.norm(skew)), 1e-300))
+            self._loop_creep = 0.0
         size = float(np.linalg.norm(err * scale))
         if size < cfg.nudge_below:
             turned = self._xy_move(mean, float(err[0]), float(err[1]))[2]
@@ -797,7 +822,8 @@ class EnvelopeController(PathShootingController):
             if back is not None:
                 cycle = 2.0 * cfg.creep_amplitude * abs(float(self.creep.significant()[back]))
                 past = math.copysign(cfg.creep_overshoot * abs(creep) + cycle, beta)
-            model = err + past * w / scale - creep * creep_dir  # what the model's loop must do
+            loop_dir = creep_dir + (0.0 if self._creep_skew is None else self._creep_skew / scale)
+            model = err + past * w / scale - creep * loop_dir  # what the model's loop must do
             b_m = float(w @ (model * scale))
             tried = model + (b_m / self.bracket_gain - b_m) * w / scale
             again = self._feasible_plan(
@@ -811,6 +837,7 @@ class EnvelopeController(PathShootingController):
         intended = abs(float(w @ (aim * scale)))
         learn = moves is not None and abs(creep) < 0.25 * intended
         self._last = (err - creep * creep_dir, aim) if learn else None
+        self._loop_creep = creep if moves is not None and abs(creep) >= cfg.skew_above else 0.0
         return moves
 
     def _creep_direction(self, pose: Pose) -> np.ndarray:

@@ -360,3 +360,24 @@ def test_nudges_settle_the_high_friction_twin_sooner():
     nudged, plain = times(se.EnvelopeConfig().nudge_below), times(0.0)
     assert max(nudged) < 32.0, nudged
     assert sum(plain) > sum(nudged) + 8.0, (plain, nudged)
+
+
+def test_a_loops_creep_teaches_the_next_round_what_it_did_in_the_plane():
+    """After a loop expected to creep -80 um along w, the next round's error
+    in the plane of first-order motions, divided by -80 um, is the skew of
+    that creep (its size held at most 1; two loops: their mean); a loop
+    that creeps under ``skew_above`` teaches nothing."""
+    c = _controller()
+    here = Pose.from_user(30, -30, 0.5)
+    c.reset(here)
+    w, scale = c._bracket, c._scale
+    inplane = np.cross(w, [0.0, 0.0, 1.0])
+    inplane = 28e-6 * inplane / np.linalg.norm(inplane)  # [m, m, D_y rad]
+    err = (inplane + 5e-6 * w) / scale
+    c._loop_creep = -80e-6
+    c._correction(here, err)
+    assert np.allclose(c._creep_skew, inplane / 80e-6, atol=1e-12)
+    c._loop_creep = -10e-6  # 2.8 in size: held at 1
+    c._correction(here, err)
+    expected = 0.5 * (inplane / 80e-6 + inplane / 10e-6)
+    assert np.allclose(c._creep_skew, expected / np.linalg.norm(expected), atol=1e-12)
