@@ -324,44 +324,27 @@ class DissipationModel:
         n_q = -b1 / c + big_y * s / cc
         k_g, k_h = self.guide_ratio, self.hinge_ratio
         sp0, sq0 = a0 / c, -a1 / c
-        sqrt = math.sqrt
-        # P(w) = sqrt(alpha w^2 + 2 beta w + gamma) + k_g (|s_P| + |s_Q|) + k_h |w| - e w, inline.
+
+        def power(w: float) -> float:
+            base = math.sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
+            return base + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w)) + k_h * abs(w) - e * w
+
         w = -sp0 / n_p
-        best = (
-            sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
-            + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w))
-            + k_h * abs(w)
-            - e * w
-        )
-        grad = (-(cc / c) / n_p, (sc / c) / n_p)
+        best, grad = power(w), (-(cc / c) / n_p, (sc / c) / n_p)
         w = -sq0 / n_q
-        pw = (
-            sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
-            + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w))
-            + k_h * abs(w)
-            - e * w
-        )
-        if pw < best:
+        if (pw := power(w)) < best:
             best, grad = pw, ((sc / c) / n_q, (cc / c) / n_q)
-        if k_h > 0.0:
-            pw = sqrt(max(gamma, 0.0)) + k_g * (abs(sp0) + abs(sq0))
-            if pw < best:
-                best, grad = pw, (0.0, 0.0)
+        if k_h > 0.0 and (pw := power(0.0)) < best:
+            best, grad = pw, (0.0, 0.0)
         gg0, gg1 = 2 * (cc * a0 + sc * a1), 2 * (-sc * a0 + cc * a1)
         gd0, gd1 = alpha_ * gg0 - 2 * beta * gb0, alpha_ * gg1 - 2 * beta * gb1
         for kappa in _kappas(k_g, k_h, n_p, n_q, e):
             room = alpha_ - kappa * kappa
             if room <= 0.0:
                 continue
-            w = (-beta - kappa * sqrt(d / room)) / alpha_
-            pw = (
-                sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
-                + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w))
-                + k_h * abs(w)
-                - e * w
-            )
-            if pw < best:
-                half = kappa / (2 * sqrt(d * room))
+            w = (-beta - kappa * math.sqrt(d / room)) / alpha_
+            if (pw := power(w)) < best:
+                half = kappa / (2 * math.sqrt(d * room))
                 best, grad = pw, ((-gb0 - half * gd0) / alpha_, (-gb1 - half * gd1) / alpha_)
         return grad
 
