@@ -674,7 +674,8 @@ class EnvelopeController(PathShootingController):
     def _start_nudge(self, mean: Pose, err: np.ndarray) -> None:
         """Begin a nudge (``nudge_below``): a tip that has to reverse first
         takes up ``nudge_take_up`` of its measured lost motion over 0.1 s
-        (less than all of it, so the take-up alone never moves the tip)."""
+        (half: the readings scatter by a factor of two, and a take-up short
+        of the lost motion does not move the tip; the feedback does the rest)."""
         cfg = self.config
         du0, du1, _ = self._xy_move(mean, float(err[0]), float(err[1]))
         turn = np.sign([du0, du1])
@@ -694,7 +695,6 @@ class EnvelopeController(PathShootingController):
         a nudge starts only when what it leaves of theta is within half the
         tolerance), after the take-up (``_start_nudge``); at its end each tip
         that moved keeps the direction it moved."""
-        assert self.target is not None
         cfg = self.config
         self._nudge_left -= 1
         du0, du1, _ = self._xy_move(pose, self._target[0] - pose.x, self._target[1] - pose.y)
