@@ -157,6 +157,10 @@ def test_bad_config_is_refused():
         {"track_time": -1.0},
         {"gain_range": (2.0, 3.0)},
         {"bracket_angle": 0.0},
+        {"nudge_below": -1e-6},
+        {"nudge_tau": 0.0},
+        {"nudge_take_up": 1.5},
+        {"skew_above": 0.0},
     ):
         with pytest.raises(ParameterError, match="shooting_envelope"):
             se.EnvelopeConfig(**bad).validate()
