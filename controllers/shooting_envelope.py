@@ -67,13 +67,16 @@ same guard as ``shooting_path`` near a range end):
   w that the creep can make is a dither (``creep_share`` of it), unless a
   loop is shorter and creeps little; a loop against the creep aims past
   the goal by the creep it will cause (``creep_overshoot``) and one dither
-  cycle, so that dithers finish from the side they correct. Dithers keep
-  the ranges as plans do (``_dither``).
+  cycle, so that dithers finish from the side they correct, and allows for
+  what a loop's creep does in the plane, learned from the last loops'
+  misses (``_creep_skew``: 28 um a loop on an Exp 2 trial with the typical
+  cable, round after round, before). Dithers keep the ranges as plans do
+  (``_dither``).
 
 What it does not do (docs/controller.md, docs/robustness.md): settle Exp 2
-with the preloaded cable reliably (1/5 typical, 0/5 at 4x on the paper
-suite: the rounds near the bracket stall, loops along w no larger than the
-bracket allows break even with the creep they cause); settle reliably on
+with the preloaded cable reliably (2/5 typical, 0/5 at 4x on the paper
+suite, and +10 deg 0/5 at 4x: near the bracket, loops along w no larger
+than it allows break even with the creep they cause); settle reliably on
 four pads (13/20: that twin's passive motion is not one patch's least
 dissipation); reach targets the bracket covers (at +10 deg, x beyond about
 +0.25 mm).
