@@ -369,8 +369,7 @@ def test_nudges_settle_the_high_friction_twin_sooner():
 def test_a_loops_creep_teaches_the_next_round_what_it_did_in_the_plane():
     """After a loop expected to creep -80 um along w, the next round's error
     in the plane of first-order motions, divided by -80 um, is the skew of
-    that creep (its size held at most 1; two loops: their mean); a loop
-    that creeps under ``skew_above`` teaches nothing."""
+    that creep (two loops: their mean, its size held at most 1)."""
     c = _controller()
     here = Pose.from_user(30, -30, 0.5)
     c.reset(here)
