@@ -75,8 +75,7 @@ class GuideFrictionFit:
 
     def _ends(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
         """A window's end: the pose and its tips [x_Q, y_P] [m]."""
-        tips = tips_from_pose(pose, self.g)
-        return pose.as_array(), np.array([tips.x_q, tips.y_p])
+        return pose.as_array(), tips_from_pose(pose, self.g).as_array()
 
     def observe(self, pose: Pose, moving: bool) -> None:
         """One tick's estimated pose; ``moving``: the tips are being moved."""

@@ -522,12 +522,6 @@ BACKLASH_LIMIT = 20e-6
 """The lost motion taken up is held below this [m] (3.2 um measured at mu 1.0)."""
 
 
-def _tips(pose: Pose, g: StageGeometry) -> np.ndarray:
-    """[x_Q, y_P] [m] of ``pose`` (``geometry.tips_from_pose``) as an array."""
-    tips = tips_from_pose(pose, g)
-    return np.array([tips.x_q, tips.y_p])
-
-
 def _travel(moves: np.ndarray) -> float:
     """Tip travel [m] of a plan of straight tip displacements (k x 2)."""
     return float(np.hypot(moves[:, 0], moves[:, 1]).sum())
@@ -627,7 +621,7 @@ class EnvelopeController(PathShootingController):
     def update(self, estimate: Estimate, t: float) -> np.ndarray:
         pose = estimate.pose
         if self._tips0 is None:
-            self._tips0 = _tips(pose, self.geometry)
+            self._tips0 = tips_from_pose(pose, self.geometry).as_array()
         self._fit_friction(pose)
         x, y, th = pose.x, pose.y, pose.theta
         clearance = self._clearance(x, y, th)
@@ -674,13 +668,13 @@ class EnvelopeController(PathShootingController):
         du0, du1 = (d * e0 - b * e1) / det, (a * e1 - c * e0) / det
         return du0, du1, g0 * du0 + g1 * du1
 
-    def _start_nudge(self, mean: Pose, err: np.ndarray) -> None:
-        """Begin a nudge (``nudge_below``): a tip that has to reverse first
+    def _start_nudge(self, du0: float, du1: float) -> None:
+        """Begin a nudge (``nudge_below``) whose first-order tip move is (du0,
+        du1) [m] (``_xy_move``): a tip that has to reverse first
         takes up ``nudge_take_up`` of its measured lost motion over 0.1 s
         (half: the readings scatter by a factor of two, and a take-up short
         of the lost motion does not move the tip; the feedback does the rest)."""
         cfg = self.config
-        du0, du1, _ = self._xy_move(mean, float(err[0]), float(err[1]))
         turn = np.sign([du0, du1])
         lost = np.where(np.isfinite(self.tip_backlash), self.tip_backlash, 0.0)
         take = np.where((turn != 0) & (turn == -self._last_dir), turn * cfg.nudge_take_up * lost, 0.0)
@@ -701,11 +695,7 @@ class EnvelopeController(PathShootingController):
         cfg = self.config
         self._nudge_left -= 1
         du0, du1, _ = self._xy_move(pose, self._target[0] - pose.x, self._target[1] - pose.y)
-        u = np.array([du0, du1]) / cfg.nudge_tau
-        cap = 0.5 * min(cfg.speed, self.max_speed)
-        norm = math.hypot(u[0], u[1])
-        if norm > cap:
-            u *= cap / norm
+        u = self._capped(du0 / cfg.nudge_tau, du1 / cfg.nudge_tau)
         if self._take_ticks > 0:
             self._take_ticks -= 1
             u = u + self._take_up
@@ -748,11 +738,14 @@ class EnvelopeController(PathShootingController):
         if not det > 0:
             return np.zeros(2)
         k = 1.0 / (det * self.config.track_time)
-        du0, du1 = (m11 * r0 - m01 * r1) * k, (m00 * r1 - m01 * r0) * k
+        return self._capped((m11 * r0 - m01 * r1) * k, (m00 * r1 - m01 * r0) * k)
+
+    def _capped(self, u0: float, u1: float) -> np.ndarray:
+        """Tip velocities (u0, u1) [m/s] scaled down to at most half the plan speed."""
         cap = 0.5 * min(self.config.speed, self.max_speed)
-        norm = math.hypot(du0, du1)
+        norm = math.hypot(u0, u1)
         scale = cap / norm if norm > cap else 1.0
-        return np.array([du0 * scale, du1 * scale])
+        return np.array([u0 * scale, u1 * scale])
 
     # -- creep (controllers.creep) -----------------------------------------------------------
 
@@ -778,9 +771,9 @@ class EnvelopeController(PathShootingController):
             self._loop_creep = 0.0
         size = float(np.linalg.norm(err * scale))
         if size < cfg.nudge_below:
-            turned = self._xy_move(mean, float(err[0]), float(err[1]))[2]
+            du0, du1, turned = self._xy_move(mean, float(err[0]), float(err[1]))
             if abs(float(err[2]) - turned) < 0.5 * cfg.tolerance[1]:
-                self._start_nudge(mean, err)
+                self._start_nudge(du0, du1)
                 return None  # stand still this tick; the nudge moves from the next
         if not cfg.creep or size >= cfg.optimise_above:
             return super()._correction(mean, err)
@@ -1050,7 +1043,7 @@ class EnvelopeController(PathShootingController):
         measured at mu 1.0, 3.2 um of x_Q; at mu 0.15, 0.5 um)."""
         if self._tips0 is None:
             return
-        lag = self._sent - (_tips(mean, self.geometry) - self._tips0)
+        lag = self._sent - (tips_from_pose(mean, self.geometry).as_array() - self._tips0)
         for j in range(2):
             if self._last_dir[j] != 0:
                 self._lag_after[float(self._last_dir[j])][j] = lag[j]

@@ -17,7 +17,7 @@ from stage_twin.controllers import shooting_envelope as se
 from stage_twin.controllers.base import Context
 from stage_twin.controllers.shooting import _nodes, _paths, plan_moves
 from stage_twin.controllers.shooting_path import path_bounds, path_clearance
-from stage_twin.geometry import Pose
+from stage_twin.geometry import Pose, tips_from_pose
 from stage_twin.kinematics import PhysicalModel
 from stage_twin.loop import MoveConfig, run_move
 from stage_twin.params import GEOMETRY as G
@@ -283,7 +283,7 @@ def test_the_lost_motion_of_a_reversing_tip_is_measured_and_taken_up():
                 twin.step((0.0, 0.0))
             return twin.pose()
 
-        c._tips0 = se._tips(rest(), G)
+        c._tips0 = tips_from_pose(rest(), G).as_array()
 
         def move(d) -> Pose:
             c._enqueue(np.array([d]))
@@ -298,7 +298,7 @@ def test_the_lost_motion_of_a_reversing_tip_is_measured_and_taken_up():
         for d in ((0.2e-3, 0.0), (-0.2e-3, 0.0), (0.2e-3, 0.0)):
             before = move(d)
         after = move((-2e-6, 0.0))
-        return float((se._tips(after, G) - se._tips(before, G))[0]), c.tip_backlash
+        return tips_from_pose(after, G).x_q - tips_from_pose(before, G).x_q, c.tip_backlash
 
     moved_without, _ = run(False)
     moved_with, backlash = run(True)
@@ -324,7 +324,7 @@ def test_a_small_error_is_nudged_and_a_reversing_tip_takes_up_half_its_lost_moti
     f = rate_matrix(c.model, here, G)
     goal = here.as_array() + f @ du
     c.reset(Pose(*goal))
-    c._tips0 = se._tips(here, G)
+    c._tips0 = tips_from_pose(here, G).as_array()
     assert c._correction(here, goal - here.as_array()) is None
     assert np.allclose(c.tip_backlash, [3e-6, 2e-6], atol=1e-15)
     assert c._nudge_left == round(c.config.nudge_time / c.period)

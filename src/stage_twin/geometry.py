@@ -92,6 +92,10 @@ class Tips:
     x_q: float
     y_p: float
 
+    def as_array(self) -> np.ndarray:
+        """[x_Q, y_P] [m]."""
+        return np.array([self.x_q, self.y_p])
+
 
 def cross2(a, b) -> float:
     """z-component of the planar cross product a x b."""
