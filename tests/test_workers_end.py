@@ -10,7 +10,9 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 
@@ -37,8 +39,9 @@ COMMANDS = {
 
 @pytest.mark.parametrize("command", list(COMMANDS))
 def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
-    tmp = tmp_path / "tmp"
-    tmp.mkdir()
+    # A short TMPDIR of its own, so that the command's pymp-* folder is made in
+    # it (under a long one it goes to /tmp: test_a_long_temporary_folder_...).
+    tmp = Path(tempfile.mkdtemp(prefix="wk", dir="/tmp"))
     argv = [str(tmp_path / "out") if a == "OUT" else a for a in COMMANDS[command]]
     p = subprocess.Popen(
         [sys.executable, "-m", "stage_twin", *argv],
@@ -81,5 +84,28 @@ def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
         for pid in pids:  # none, unless the test failed: end them by pid
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-        for x in tmp.glob("pymp-*"):
-            shutil.rmtree(x, ignore_errors=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def test_a_long_temporary_folder_still_runs_workers(tmp_path):
+    """Under a TMPDIR too long for the fork server's AF_UNIX socket (here 120
+    characters; pytest's own folders under xdist are over 75) the command
+    still runs its two workers: its pymp-* folder is made in /tmp
+    (``experiments.socket_temp_dir``), where it failed with "OSError: AF_UNIX
+    path too long" and a traceback before."""
+    tmp = tmp_path / ("t" * max(1, 120 - len(str(tmp_path)) - 1))
+    tmp.mkdir()
+    assert len(str(tmp)) >= 120
+    out = subprocess.run(
+        [sys.executable, "-m", "stage_twin", *COMMANDS["experiment"][:-1], str(tmp_path / "out")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        env={**os.environ, "TMPDIR": str(tmp)},
+        timeout=600,
+    )
+    assert "Traceback" not in out.stderr, out.stderr[-2000:]
+    assert out.returncode in (0, 1), out.stderr[-2000:]  # 1: a trial did not converge
+    assert out.stdout.count(" seed ") == 6, out.stdout[-2000:]  # every trial ran and reported
+    assert [x.name for x in tmp.iterdir()] == []

@@ -243,6 +243,31 @@ ends it with the command (``lifeline``), then what a worker needs to run a
 trial or a sweep case (the loop, MuJoCo, the controllers)."""
 
 
+SOCKET_PATH_MAX = 107
+"""Bytes of an AF_UNIX socket path on Linux (108 with its NUL)."""
+
+SOCKET_TAIL = len("/pymp-XXXXXXXX/listener-XXXXXXXX")
+"""What multiprocessing adds to the temporary folder for the fork server's socket."""
+
+
+def socket_temp_dir() -> str:
+    """``multiprocessing.util.get_temp_dir``, made in /tmp when the temporary
+    folder is too long for the fork server's socket under it (a TMPDIR of more
+    than 75 characters: "OSError: AF_UNIX path too long" and a traceback
+    before; Python 3.14 falls back to /tmp the same way, cpython gh-132124)."""
+    import tempfile
+    from multiprocessing import util
+
+    if len(tempfile.gettempdir()) + SOCKET_TAIL <= SOCKET_PATH_MAX:
+        return util.get_temp_dir()
+    saved = tempfile.tempdir
+    tempfile.tempdir = "/tmp"
+    try:
+        return util.get_temp_dir()
+    finally:
+        tempfile.tempdir = saved
+
+
 def start_worker_server() -> None:
     """Start the fork server of ``worker_pool`` if it is not running, with
     ``WORKER_MODULES`` imported in it while this process goes on, so that its
@@ -253,13 +278,13 @@ def start_worker_server() -> None:
     worker end when this process does, however it ends (``lifeline``)."""
     import multiprocessing
     import os
-    from multiprocessing import forkserver, util
+    from multiprocessing import forkserver
 
     from . import lifeline
 
     multiprocessing.get_context("forkserver").set_forkserver_preload(["__main__", *WORKER_MODULES])
     before = os.environ.get(lifeline.ENV)
-    os.environ[lifeline.ENV] = lifeline.environment(os.getpid(), util.get_temp_dir())  # for the server
+    os.environ[lifeline.ENV] = lifeline.environment(os.getpid(), socket_temp_dir())  # for the server
     try:
         if threading.current_thread() is not threading.main_thread():  # signals are the main thread's
             forkserver.ensure_running()
