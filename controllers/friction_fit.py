@@ -53,6 +53,9 @@ class GuideFrictionFit:
     2 mm/s, where the ratios differ by 1e-4 rad and the estimate's noise
     is 8e-6 rad a tick); windows with less than ``min_travel`` [m] of tip
     travel are skipped; ``ratio`` answers once ``min_windows`` counted.
+    Each window's prediction is one RK4 step (measured on 1500 random 0.4 mm
+    windows, theta x D_y against 32 steps: at most 46 nm off, 11 nm with two
+    steps, where neighbouring ratios of the grid differ by up to 32 um).
     """
 
     def __init__(
@@ -97,7 +100,7 @@ class GuideFrictionFit:
             return
         dy = self.g.d_y
         for i, model in enumerate(self.models):
-            theta = integrate_pose(model, start[0], d, 1.0, 2, self.g)[2]
+            theta = integrate_pose(model, start[0], d, 1.0, 1, self.g)[2]  # one RK4 step (class doc)
             self.misses[i] += ((end[0][2] - theta) * dy) ** 2
         self.windows += 1
         if self.windows >= self.min_windows:

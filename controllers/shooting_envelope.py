@@ -30,7 +30,9 @@ same guard as ``shooting_path`` near a range end):
   (``_nnls``, Lawson and Hanson 1974), analytic Jacobians
   (``shooting._node_jacobians``), a trust region; then a polish of the end
   pose. 0.1-0.2 s for a first plan here, where ``shooting_path``'s SLSQP
-  plans take 0.3-3 s.
+  plans take 0.3-3 s. A replan takes 0.8 of each step once inside its
+  bounds (``REPLAN_STEP``): with full steps it alternated between two
+  residuals, and its polish pressed the clamp into the bracket.
 * **Tracking on the estimate** during large plans: a feedback term takes
   the first-order part of (predicted - observed pose) out in
   ``track_time`` (``_feedback``), and beyond ``track_tolerance`` the rest of
@@ -74,10 +76,10 @@ same guard as ``shooting_path`` near a range end):
   (``_dither``).
 
 What it does not do (docs/controller.md, docs/robustness.md): settle Exp 2
-with the preloaded cable reliably (2/5 typical, 0/5 at 4x on the paper
-suite, and +10 deg 0/5 at 4x: near the bracket, loops along w no larger
-than it allows break even with the creep they cause); settle reliably on
-four pads (13/20: that twin's passive motion is not one patch's least
+and +10 deg with the 4x preloaded cable (0/5 each on the paper suite: near
+the bracket, loops along w no larger than it allows break even with the
+creep they cause; the typical cable settles 25/25); settle reliably on
+four pads (15/20: that twin's passive motion is not one patch's least
 dissipation); reach targets the bracket covers (at +10 deg, x beyond about
 +0.25 mm).
 
@@ -295,6 +297,8 @@ def plan_envelope(
     near: float = 5e-3,
     shortest: bool = True,
     bracket: Bracket | None = None,
+    inside_step: float = 1.0,
+    end_tolerance: float = 1e-9,
 ) -> np.ndarray:
     """Tip displacements (k x 2) [m] that take ``model`` from ``start`` to
     ``goal`` with every RK4 substep (one per 2 mm of tip travel) inside
@@ -307,7 +311,10 @@ def plan_envelope(
     their null space, the inequalities by ``_least_distance``) and moves
     towards it inside a trust region; then ``shooting_path._polish`` of the
     end pose on the 0.5 mm substeps. The caller checks the result (the bounds
-    on those substeps, the miss)."""
+    on those substeps, the miss). With ``inside_step`` < 1 the iterate takes
+    that share of each step once it is inside the bounds; it stops inside
+    them with its end within ``end_tolerance`` [m, weighted] of the goal, for
+    the polish to close (replans: ``REPLAN_STEP``, ``REPLAN_TOLERANCE``)."""
     p0, target = start.as_array(), goal.as_array()
     if warm is None:
         warm, _, _ = _plan(model, start, goal, segments, g, 30, phase, 2e-3)
@@ -333,7 +340,7 @@ def plan_envelope(
         inside = float(over.max()) < 1e-5
         if inside or i >= iterations // 2:
             anchor, trust = 0.0, 0.5  # shaped (or out of time): now only meet the end pose
-        if float(np.linalg.norm(r_end)) < 1e-9 / scale and inside:
+        if float(np.linalg.norm(r_end)) < end_tolerance / scale and inside:
             break  # the polish puts the end on the goal; 10 um past a bound is inside the check
         jac_end = w[:, None] * sens[-1]
         jac_b = _bounded_jacobian(nodes[1:], sens[1:], g, bracket) * unit[:, None, None]  # 6 x N x k
@@ -357,7 +364,7 @@ def plan_envelope(
         step = z_p + basis @ y - z
         cap = trust * max(float(np.linalg.norm(z)), 1.0)
         norm = float(np.linalg.norm(step))
-        z = z + (step * cap / norm if norm > cap else step)
+        z = z + (step * cap / norm if norm > cap else step) * (inside_step if inside else 1.0)
     moves, _ = _polish(model, p0, target, z.reshape(-1, 2) * scale, g)
     return moves
 
@@ -509,6 +516,22 @@ def ramp_shape(n: int, ramp: int) -> np.ndarray:
     w = np.minimum(1.0, np.minimum(i, n - i) / r)
     return w * (n / float(w.sum()))
 
+
+REPLAN_STEP = 0.8
+"""The share of each least-distance step a replan takes once inside its bounds
+(``plan_envelope``'s ``inside_step``). Measured on Exp 2's trial 0 (typical
+guides), full steps alternated between two end residuals, e.g. 0.3 and 0.15
+mm, as bounds entered and left the linearisation: each replan ran all 40 steps
+and 4 of its 5 failed their check, the polish of the last 0.1 mm pressing the
+clamp into the bracket (by 12-490 um). Of 29 replans of Exp 1-3 (nominal,
+typical cable, mu 1.0; 3 trials each) 21 met the bracket's margin and the end
+with full steps, all 29 with 0.8 (tests/test_shooting_envelope.py has one).
+Taken by first plans as well it cost the paper suite 5 trials (717/745, pads4
+9/20), so only replans take it (725/745, where full steps gave 722)."""
+
+REPLAN_TOLERANCE = 1e-5
+"""[m, weighted] A replan stops once its end is this near the goal inside its
+bounds: the polish closes 10 um without leaving the bracket's margin."""
 
 REPLAN_PAUSE = 50
 """Ticks of the plan moved before a replan that failed its check is tried
@@ -1100,6 +1123,8 @@ class EnvelopeController(PathShootingController):
             iterations=self.config.plan_iterations,
             shortest=False,
             bracket=self.bracket,
+            inside_step=REPLAN_STEP,
+            end_tolerance=REPLAN_TOLERANCE,
         )
         plan = self._check(pose, goal, moves, error)
         if plan is None:  # not again for REPLAN_PAUSE ticks (each try costs a plan)

@@ -18,10 +18,10 @@ from stage_twin.controllers.base import Context
 from stage_twin.controllers.shooting import _nodes, _paths, plan_moves
 from stage_twin.controllers.shooting_path import path_bounds, path_clearance
 from stage_twin.geometry import Pose, tips_from_pose
-from stage_twin.kinematics import PhysicalModel
+from stage_twin.kinematics import DissipationModel, PhysicalModel
 from stage_twin.loop import MoveConfig, run_move
 from stage_twin.params import GEOMETRY as G
-from stage_twin.params import CableParams, ParameterError, TwinParams
+from stage_twin.params import CableParams, FrictionParams, ParameterError, TwinParams
 from stage_twin.plant.disturbances import BRACKET_RADIUS, bracket_point
 from stage_twin.sensing.sensors import Sensors
 
@@ -130,6 +130,73 @@ def test_plans_keep_the_envelope_the_ranges_and_the_bracket(target):
     if target == (100, 100, 10):
         shoot, _ = plan_moves(MODEL, start, goal, 6, G)
         assert _nodes(_paths(MODEL, start.as_array(), shoot, G))[:, 2].max() > goal.theta + margin
+
+
+# A replan of Exp 2 near the bracket, as the controller asked for it on Exp 2's
+# trial 0 (typical guides, the guide ratio fitted by then): the pose it had
+# strayed to, the goal, its bounds (``envelope_bounds``) and the rest of its plan.
+REPLAN_START = Pose(-0.9371726600410427e-3, -0.5416552086204831e-3, 0.14327876462917932)
+REPLAN_BOUNDS = (
+    # [x_Q, y_P, x_P^B, y_Q^B, theta, bracket clearance] [m, m, m, m, rad, m]
+    np.array([-29.5e-3, -29.5e-3, 21.0787717391e-3, 38.8486908381e-3, -4.36249873189e-3, 72.27289422e-6]),
+    np.array([29.5e-3, 29.5e-3, 62.4088539638e-3, 62.4088539638e-3, 0.178896248329, math.inf]),
+)
+REPLAN_WARM = np.array(
+    [
+        [-0.83278954708291143e-3, -1.3689254717371027e-3],
+        [0.48852139704639111e-3, 1.7809812550223145e-3],
+        [0.48852139704639111e-3, 1.7809812550223145e-3],
+        [-2.5615010336930439e-3, -0.41989201881790372e-3],
+        [-2.5615010336930439e-3, -0.41989201881790372e-3],
+        [3.0766370456602140e-3, 0.47637932810682592e-6],
+        [3.0766370456602140e-3, 0.47637932810682592e-6],
+        [-1.3759803764263120e-3, -2.1925687095561228e-3],
+    ]
+)
+
+
+def test_a_replan_near_the_bracket_converges_inside_its_bounds(monkeypatch):
+    """With a replan's share of each step once inside the bounds (``REPLAN_STEP``),
+    the replan stops before its 40 steps with its end on the goal and the
+    clamp at least the check's margin off the bracket (a quarter of the
+    goal's clearance) at every 0.5 mm substep; with full steps it runs all
+    40, alternating between two residuals, and its polish presses the clamp
+    into the bracket."""
+    model = DissipationModel(G, guide_ratio=0.037047498946303735, spin_radius=FrictionParams().spin_radius)
+    bracket = se.Bracket.of(CableParams())
+    goal = Pose.from_user(100, 100, 10)
+    need = 0.25 * float(bracket.clearance(goal.as_array()[:, None])[0])
+    steps = [0]
+    jacobians = se._node_jacobians
+
+    def counted(*args):
+        steps[0] += 1
+        return jacobians(*args)
+
+    monkeypatch.setattr(se, "_node_jacobians", counted)
+
+    def plan(**options):
+        steps[0] = 0
+        moves = se.plan_envelope(
+            model,
+            REPLAN_START,
+            goal,
+            REPLAN_BOUNDS,
+            8,
+            G,
+            warm=REPLAN_WARM,
+            shortest=False,
+            bracket=bracket,
+            **options,
+        )
+        nodes = _nodes(_paths(model, REPLAN_START.as_array(), moves, G))
+        miss = float(np.linalg.norm((nodes[-1] - goal.as_array()) * [1, 1, G.d_y]))
+        return miss, float(bracket.clearance(nodes.T).min()), steps[0]
+
+    miss, clearance, n = plan(inside_step=se.REPLAN_STEP, end_tolerance=se.REPLAN_TOLERANCE)
+    assert miss < 1e-9 and clearance >= need and n < 40
+    miss, clearance, n = plan()  # full steps, as first plans take them
+    assert miss < 1e-9 and clearance < 0 and n == 40
 
 
 def test_float_clearance_and_feedback():
