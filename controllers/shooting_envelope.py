@@ -526,8 +526,9 @@ and 4 of its 5 failed their check, the polish of the last 0.1 mm pressing the
 clamp into the bracket (by 12-490 um). Of 29 replans of Exp 1-3 (nominal,
 typical cable, mu 1.0; 3 trials each) 21 met the bracket's margin and the end
 with full steps, all 29 with 0.8 (tests/test_shooting_envelope.py has one).
-Taken by first plans as well it cost the paper suite 5 trials (717/745, pads4
-9/20), so only replans take it (725/745, where full steps gave 722)."""
+Taken by first plans as well, the paper suite settled 717/745 (pads4 9/20),
+by replans alone 725/745 (each with the guide-ratio fit's one RK4 step;
+722/745 before either), so only replans take it."""
 
 REPLAN_TOLERANCE = 1e-5
 """[m, weighted] A replan stops once its end is this near the goal inside its
