@@ -156,8 +156,7 @@ TARGETS = [Pose(1e-3, 2e-3, 1 * DEG), Pose(-3e-3, 2e-3, -4 * DEG), Pose(4e-3, -2
 def _drive(friction, target, n, hold=10):
     """Straight line in tip space from home to the target's tips in n ticks, then hold."""
     twin = make(friction)
-    tips = tips_from_pose(target)
-    u = np.array([tips.x_q, tips.y_p]) / (n * twin.params.control_period)
+    u = tips_from_pose(target).as_array() / (n * twin.params.control_period)
     for _ in range(n):
         twin.step(u)
     for _ in range(hold):
