@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from stage_twin.study import lifeline
+
 psutil = pytest.importorskip("psutil")
 
 
@@ -37,11 +39,15 @@ COMMANDS = {
 }
 
 
+@pytest.mark.parametrize("long_tmp", [False, True], ids=["tmpdir", "long-tmpdir"])
 @pytest.mark.parametrize("command", list(COMMANDS))
-def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
-    # A short TMPDIR of its own, so that the command's pymp-* folder is made in
-    # it (under a long one it goes to /tmp: test_a_long_temporary_folder_...).
+def test_sigkill_of_the_command_ends_every_worker(command, long_tmp, tmp_path):
+    """...and the command's pymp-* folder is gone, in a TMPDIR of its own or,
+    under one too long for a socket, in /tmp (``lifeline.SHORT_TMP``)."""
     tmp = Path(tempfile.mkdtemp(prefix="wk", dir="/tmp"))
+    if long_tmp:
+        tmp = tmp / ("t" * (120 - len(str(tmp))))
+        tmp.mkdir()
     argv = [str(tmp_path / "out") if a == "OUT" else a for a in COMMANDS[command]]
     p = subprocess.Popen(
         [sys.executable, "-m", "stage_twin", *argv],
@@ -71,12 +77,16 @@ def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
             pytest.fail("the workers did not start")
         pids = [c.pid for c in main.children(recursive=True)]
         assert len(pids) >= 3, pids  # the fork server and two workers at least (and the tracker)
+        folder = Path(workers[0].parent().environ()[lifeline.ENV].partition(":")[2])  # the server's
+        assert folder.name.startswith("pymp-") and folder.is_dir(), folder
+        assert folder.parent == (Path(lifeline.SHORT_TMP) if long_tmp else tmp)
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=10)
         time.sleep(5)
         left = [pid for pid in pids if _alive(pid)]
         assert left == [], [psutil.Process(pid).cmdline() for pid in left if _alive(pid)]
         assert [x.name for x in tmp.iterdir() if x.name.startswith("pymp-")] == []
+        assert not folder.exists(), folder
     finally:
         if p.poll() is None:
             p.kill()
@@ -84,7 +94,7 @@ def test_sigkill_of_the_command_ends_every_worker(command, tmp_path):
         for pid in pids:  # none, unless the test failed: end them by pid
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(tmp.parent if long_tmp else tmp, ignore_errors=True)
 
 
 def test_a_long_temporary_folder_still_runs_workers(tmp_path):

@@ -251,17 +251,20 @@ SOCKET_TAIL = len("/pymp-XXXXXXXX/listener-XXXXXXXX")
 
 
 def socket_temp_dir() -> str:
-    """``multiprocessing.util.get_temp_dir``, made in /tmp when the temporary
+    """``multiprocessing.util.get_temp_dir``, made in /tmp (``lifeline.SHORT_TMP``,
+    whose ``pymp-*`` folders the lifeline also removes) when the temporary
     folder is too long for the fork server's socket under it (a TMPDIR of more
     than 75 characters: "OSError: AF_UNIX path too long" and a traceback
     before; Python 3.14 falls back to /tmp the same way, cpython gh-132124)."""
     import tempfile
     from multiprocessing import util
 
+    from .lifeline import SHORT_TMP
+
     if len(tempfile.gettempdir()) + SOCKET_TAIL <= SOCKET_PATH_MAX:
         return util.get_temp_dir()
     saved = tempfile.tempdir
-    tempfile.tempdir = "/tmp"
+    tempfile.tempdir = SHORT_TMP
     try:
         return util.get_temp_dir()
     finally:

@@ -60,14 +60,22 @@ def _gone(pid: int) -> None:
         time.sleep(0.5)
 
 
+SHORT_TMP = "/tmp"
+"""Where a command makes its multiprocessing folder when the temporary folder
+is too long for a socket under it (``experiments.socket_temp_dir``)."""
+
+
 def watch(pid: int, remove: Path | None = None) -> threading.Thread:
     """Start a daemon thread that ends this process once process ``pid`` has
     ended, first removing the folder ``remove`` (if it is a ``pymp-*`` folder
-    of the temporary folder: nothing else is ever removed)."""
+    of the temporary folder or of ``SHORT_TMP``: nothing else is ever removed).
+    The temporary folder is looked up now: ``tempfile.gettempdir`` probes it
+    with a file of its own, which a process ending meanwhile leaves behind."""
+    parents = {_tmp(), Path(SHORT_TMP).resolve()} if remove is not None else set()
 
     def run() -> None:
         _gone(pid)
-        if remove is not None and remove.name.startswith("pymp-") and remove.parent == _tmp():
+        if remove is not None and remove.name.startswith("pymp-") and remove.parent in parents:
             shutil.rmtree(remove, ignore_errors=True)
         os._exit(EXIT_CODE)
 
