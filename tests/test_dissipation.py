@@ -292,3 +292,31 @@ def test_the_twins_creep_under_the_cable_preload_is_least_dissipation_with_the_p
     creep_model = _strokes(model, p0, 0.5e-3, 5) - p0
     assert creep_twin[0] < -30e-6 and creep_twin[1] < -30e-6
     assert np.allclose(creep_model[:2], creep_twin[:2], rtol=0.2, atol=0)
+
+
+def test_a_batch_of_any_shape_is_its_poses_one_by_one():
+    """``gain_terms`` on arrays that broadcast (poses 3 x 1 x 7, tip velocities
+    1 x 5 x 1) gives, entry by entry, what one pose of floats gives: the compiled
+    kernel sees the batch flattened in order, and the shape comes back."""
+    model = DissipationModel(
+        guide_ratio=0.2, spin_radius=SPIN, hinge_ratio=0.01, force=(0.03, -0.02), force_point=(0.01, 0.02)
+    )
+    rng = np.random.default_rng(5)
+    x, y = rng.uniform(-2e-3, 2e-3, (2, 3, 1, 7))
+    theta = rng.uniform(-0.2, 0.2, (3, 1, 7))
+    u1, u2 = rng.normal(0.0, 1e-3, (2, 1, 5, 1))
+    u1[0, 0, 0] = u2[0, 0, 0] = 0.0  # no tip motion: the smooth part's gains
+    g0, g1 = model.gain_terms(x, y, theta, np.cos(theta), None, (u1, u2))
+    assert g0.shape == g1.shape == (3, 5, 7)
+    for i, j, k in np.ndindex(3, 5, 7):
+        one = model.gain_terms(
+            float(x[i, 0, k]),
+            float(y[i, 0, k]),
+            float(theta[i, 0, k]),
+            float(np.cos(theta[i, 0, k])),
+            None,
+            (float(u1[0, j, 0]), float(u2[0, j, 0])),
+        )
+        assert one == pytest.approx((g0[i, j, k], g1[i, j, k]), rel=1e-12, abs=1e-300)
+    smooth = model.gain_terms(x, y, theta, np.cos(theta))  # without u: the smooth part alone
+    assert np.allclose(np.broadcast_to(smooth[0], (3, 5, 7))[:, 0], g0[:, 0], rtol=1e-12, atol=0)

@@ -243,117 +243,55 @@ class DissipationModel:
         self.force = (float(force[0]), float(force[1]))
         self.force_point = (float(force_point[0]), float(force_point[1]))
         self._plain = self.guide_ratio == 0.0 and self.hinge_ratio == 0.0 and self.force == (0.0, 0.0)
+        self._kernel = (
+            g.d_x,
+            g.d_y,
+            *g.com_body,
+            self.rho2,
+            self.guide_ratio,
+            self.hinge_ratio,
+            *self.force,
+            *self.force_point,
+        )
+        """The parameters ``least_dissipation.gains`` takes, in its order."""
 
     def theta_gains(self, pose: Pose, alpha: float | None = None, u=None) -> np.ndarray:
         return np.array(self.gain_terms(pose.x, pose.y, pose.theta, np.cos(pose.theta), alpha, u))
 
     def gain_terms(self, x, y, theta, cos_theta, alpha: float | None = None, u=None) -> tuple[Any, Any]:
-        g, c = self.g, cos_theta
-        one = isinstance(x, float) and isinstance(theta, float) and u is not None
-        s = math.sin(theta) if one else np.sin(theta)
-        big_x, big_y = x - g.d_x, g.d_y - y
-        b0, b1 = big_y - big_x * s / c, big_x + big_y * s / c  # Eq. 5
-        cx, cy = g.com_body
-        c0, c1 = b0 + s * cx - c * cy, b1 - c * cx - s * cy  # d v_C / d w
-        cc, sc = c * c, s * c  # A = [[cc, -sc], [sc, cc]]
-        alpha_ = c0 * c0 + c1 * c1 + self.rho2
-        grad_beta = (cc * c0 + sc * c1, -sc * c0 + cc * c1)  # A^T c
-        if u is None or self._plain:
-            return -grad_beta[0] / alpha_, -grad_beta[1] / alpha_
-        (fx, fy), (px, py) = self.force, self.force_point
-        e = fx * (b0 + s * px - c * py) + fy * (b1 - c * px - s * py)  # F . d v_point / d w
-        u1, u2 = u
-        if one and isinstance(u1, float) and isinstance(u2, float):
-            return self._one(float(c), s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2, e)
-        a0, a1 = cc * u1 - sc * u2, sc * u1 + cc * u2  # A u
-        beta = a0 * c0 + a1 * c1
-        gamma = a0 * a0 + a1 * a1
-        d = np.maximum(alpha_ * gamma - beta * beta, 1e-300)
-        n_p = b0 / c + big_x * s / cc  # d s_P / d w
-        n_q = -b1 / c + big_y * s / cc  # d s_Q / d w
-        k_g, k_h = self.guide_ratio, self.hinge_ratio
-        mp0, mp1 = cc / c, -sc / c  # s_P = (A u)_x / C + n_p w
-        mq0, mq1 = -sc / c, -cc / c  # s_Q = -(A u)_y / C + n_q w
-        # Candidates: the kinks (s_P = 0, s_Q = 0, w = 0), then the smooth balance
-        # of each sign pattern of (s_P, s_Q, w).
-        w_list = [-(a0 / c) / n_p, (a1 / c) / n_q, 0.0 * beta]
-        grads = [(-mp0 / n_p, -mp1 / n_p), (-mq0 / n_q, -mq1 / n_q), (0.0 * beta, 0.0 * beta)]
-        grad_gamma = (2 * (cc * a0 + sc * a1), 2 * (-sc * a0 + cc * a1))  # 2 A^T A u
-        grad_d = tuple(alpha_ * gg - 2 * beta * gb for gg, gb in zip(grad_gamma, grad_beta, strict=True))
-        for sp in (1.0, -1.0):
-            for sq in (1.0, -1.0):
-                for sh in (1.0, -1.0):
-                    kappa = k_g * (sp * n_p + sq * n_q) + k_h * sh - e
-                    balance = kappa * kappa < alpha_  # else the kinks' slopes outweigh the smooth part
-                    room = np.where(balance, alpha_ - kappa * kappa, 1.0)
-                    root = np.sqrt(d / room)
-                    w_list.append(np.where(balance, (-beta - kappa * root) / alpha_, np.nan))
-                    half = kappa / (2 * np.sqrt(d * room))
-                    grads.append(
-                        tuple((-gb - half * gd) / alpha_ for gb, gd in zip(grad_beta, grad_d, strict=True))
-                    )
-        w = np.array(np.broadcast_arrays(*w_list))
-        s_p = (a0 / c) + n_p * w
-        s_q = -(a1 / c) + n_q * w
-        power = (
-            np.sqrt(np.maximum(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
-            + k_g * (np.abs(s_p) + np.abs(s_q))
-            + k_h * np.abs(w)
-            - e * w
-        )
-        best = np.nanargmin(np.where(np.isnan(power), np.inf, power), axis=0)
-        g_all = np.array([np.broadcast_arrays(*gr) for gr in grads])  # (11, 2, ...)
-        pick = np.take_along_axis(g_all, best[None, None, ...], axis=0)[0]
-        still = gamma == 0.0  # no tip motion: the smooth part's gains
-        g0 = np.where(still, -grad_beta[0] / alpha_, pick[0])
-        g1 = np.where(still, -grad_beta[1] / alpha_, pick[1])
-        return g0, g1
-
-    def _one(self, c, s, big_x, big_y, b0, b1, c0, c1, alpha_, grad_beta, u1, u2, e) -> tuple[float, float]:
-        """``gain_terms`` for one pose of floats, in plain floats (the planner's
-        roll-outs): the same candidates in the same order."""
-        cc, sc = c * c, s * c
-        a0, a1 = cc * u1 - sc * u2, sc * u1 + cc * u2
-        beta = a0 * c0 + a1 * c1
-        gamma = a0 * a0 + a1 * a1
-        gb0, gb1 = grad_beta
-        if gamma == 0.0:
-            return -gb0 / alpha_, -gb1 / alpha_
-        d = max(alpha_ * gamma - beta * beta, 1e-300)
-        n_p = b0 / c + big_x * s / cc
-        n_q = -b1 / c + big_y * s / cc
-        k_g, k_h = self.guide_ratio, self.hinge_ratio
-        sp0, sq0 = a0 / c, -a1 / c
-
-        def power(w: float) -> float:
-            base = math.sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
-            return base + k_g * (abs(sp0 + n_p * w) + abs(sq0 + n_q * w)) + k_h * abs(w) - e * w
-
-        w = -sp0 / n_p
-        best, grad = power(w), (-(cc / c) / n_p, (sc / c) / n_p)
-        w = -sq0 / n_q
-        if (pw := power(w)) < best:
-            best, grad = pw, ((sc / c) / n_q, (cc / c) / n_q)
-        if k_h > 0.0 and (pw := power(0.0)) < best:
-            best, grad = pw, (0.0, 0.0)
-        gg0, gg1 = 2 * (cc * a0 + sc * a1), 2 * (-sc * a0 + cc * a1)
-        gd0, gd1 = alpha_ * gg0 - 2 * beta * gb0, alpha_ * gg1 - 2 * beta * gb1
-        for kappa in _kappas(k_g, k_h, n_p, n_q, e):
-            room = alpha_ - kappa * kappa
-            if room <= 0.0:
-                continue
-            w = (-beta - kappa * math.sqrt(d / room)) / alpha_
-            if (pw := power(w)) < best:
-                half = kappa / (2 * math.sqrt(d * room))
-                best, grad = pw, ((-gb0 - half * gd0) / alpha_, (-gb1 - half * gd1) / alpha_)
-        return grad
+        """G_theta by ``least_dissipation``: floats for one pose of floats (the
+        planner's roll-outs), else arrays of the inputs' broadcast shape."""
+        with_u = u is not None and not self._plain
+        u1, u2 = u if u is not None else (0.0, 0.0)
+        if (
+            isinstance(x, float)
+            and isinstance(y, float)
+            and isinstance(theta, float)
+            and isinstance(cos_theta, float)
+            and isinstance(u1, float)
+            and isinstance(u2, float)
+        ):
+            s = math.sin(theta) if u is not None else float(np.sin(theta))
+            return _least_dissipation().gains(x, y, cos_theta, s, u1, u2, self._kernel, with_u)
+        args = np.broadcast_arrays(*(np.asarray(v, float) for v in (x, y, cos_theta, np.sin(theta), u1, u2)))
+        flat = [np.ascontiguousarray(a).ravel() for a in args]
+        g0, g1 = np.empty(flat[0].size), np.empty(flat[0].size)
+        _least_dissipation().gains_many(*flat, self._kernel, with_u, g0, g1)
+        return g0.reshape(args[0].shape), g1.reshape(args[0].shape)
 
 
-def _kappas(k_g: float, k_h: float, n_p: float, n_q: float, e: float) -> list[float]:
-    """The kinks' slopes k_g (+-n_P +-n_Q) (+-k_h) - e of ``DissipationModel``,
-    each sign pattern once (the hinge's only when it has friction)."""
-    out = [k_g * (sp * n_p + sq * n_q) - e for sp in (1.0, -1.0) for sq in (1.0, -1.0)]
-    return [k + sh * k_h for k in out for sh in (1.0, -1.0)] if k_h > 0.0 else out
+_LEAST_DISSIPATION: Any = None
+
+
+def _least_dissipation() -> Any:
+    """``stage_twin.least_dissipation`` (compiled with Numba), imported with the
+    first ``DissipationModel`` that moves: the CLI starts without Numba."""
+    global _LEAST_DISSIPATION
+    if _LEAST_DISSIPATION is None:
+        from . import least_dissipation
+
+        _LEAST_DISSIPATION = least_dissipation
+    return _LEAST_DISSIPATION
 
 
 def make_model(name: str, g: StageGeometry = GEOMETRY) -> PassiveModel:
