@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -320,3 +321,39 @@ def test_a_batch_of_any_shape_is_its_poses_one_by_one():
         assert one == pytest.approx((g0[i, j, k], g1[i, j, k]), rel=1e-12, abs=1e-300)
     smooth = model.gain_terms(x, y, theta, np.cos(theta))  # without u: the smooth part alone
     assert np.allclose(np.broadcast_to(smooth[0], (3, 5, 7))[:, 0], g0[:, 0], rtol=1e-12, atol=0)
+
+
+def test_where_thetadot_passes_through_zero_the_gains_are_still_its_gradient():
+    """Along the tip direction where thetadot changes sign (found by bisection)
+    w = 0 is no kink without hinge friction, so the gains are the gradient of
+    thetadot there, for one pose and for a batch (the numpy batch this replaced
+    took w = 0 as a candidate and returned (0, 0) at every such direction)."""
+    model = DissipationModel(guide_ratio=0.2, spin_radius=SPIN)
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        pose = Pose(*rng.uniform(-2e-3, 2e-3, 2), rng.uniform(-0.2, 0.2))
+
+        def w(v: np.ndarray, at: Pose = pose) -> float:
+            return float(model.theta_gains(at, u=v) @ v)
+
+        unit = lambda phi: np.array([math.cos(phi), math.sin(phi)])
+        phis = np.linspace(0.0, 2 * math.pi, 73)
+        a, b = next((p, q) for p, q in itertools.pairwise(phis) if w(unit(p)) * w(unit(q)) < 0)
+        for _ in range(100):
+            mid = 0.5 * (a + b)
+            a, b = (mid, b) if w(unit(mid)) * w(unit(a)) > 0 else (a, mid)
+        u = unit(0.5 * (a + b))
+        fd = np.array([(w(u + 1e-7 * e) - w(u - 1e-7 * e)) / 2e-7 for e in np.eye(2)])
+        assert np.linalg.norm(fd) > 1.0  # [rad/m]: a gradient far from 0
+        one = model.theta_gains(pose, u=u)
+        batch = np.array(
+            model.gain_terms(
+                np.array([pose.x]),
+                np.array([pose.y]),
+                np.array([pose.theta]),
+                np.cos([pose.theta]),
+                None,
+                u[:, None],
+            )
+        )[:, 0]
+        assert np.allclose(one, fd, rtol=1e-5, atol=1e-6) and np.allclose(batch, fd, rtol=1e-5, atol=1e-6)

@@ -1,15 +1,18 @@
 """The gains G_theta of ``kinematics.DissipationModel`` (the motion of least
-dissipation), compiled with Numba: one pose at a time (``gains``) or a batch
-(``gains_many``), the same candidates in the same order and the same
-floating-point operations as the model's docstring derives, so a plan is the
-same to the last bit whichever path computes it. The planners call them
-thousands of times a plan (``controllers.shooting_envelope``, the friction
-fit); in plain Python one call took 4.3 us, in numpy a batch of 1251 poses
-0.55 ms.
+dissipation), compiled with Numba: one kernel for one pose (``gains``, the
+planners' roll-outs) and for a batch (``gains_many``, their Jacobians), so
+both see the same candidates in the same order with the same floating-point
+operations. The planners call it thousands of times a plan
+(``controllers.shooting_envelope``, the friction fit); in Python floats one
+call took 4.3 us, in numpy a batch of 1251 poses 0.55 ms.
 
-The trigonometry stays with the caller (C = cos theta, S = sin theta), so
-these are the model's arithmetic only: +, -, *, /, sqrt and comparisons,
-exact in IEEE 754 whatever the machine's SIMD.
+It replaces those two implementations, which differed in one candidate: the
+numpy batch also tried w = 0 without hinge friction, where it is no kink,
+and returned the gains (0, 0) wherever thetadot passes through zero (every
+one of 40 such tip directions tried; ``tests/test_dissipation.py``).
+
+The trigonometry stays with the caller (C = cos theta, S = sin theta): these
+are +, -, *, /, sqrt and comparisons, exact in IEEE 754 on any machine.
 """
 
 from __future__ import annotations
@@ -49,10 +52,12 @@ def gains(x, y, c, s, u1, u2, p, with_u):
     sp0, sq0 = a0 / c, -(a1 / c)  # s_P, s_Q at w = 0
     gd0 = alpha_ * (2 * (cc * a0 + sc * a1)) - 2 * beta * gb0  # d (alpha gamma - beta^2) / d u
     gd1 = alpha_ * (2 * (-sc * a0 + cc * a1)) - 2 * beta * gb1
-    # Candidates: the kinks (s_P = 0, s_Q = 0, w = 0), then the smooth balance of
-    # each sign pattern of (s_P, s_Q, w); the first of least power wins (a NaN never;
-    # none below inf: the first).
+    # Candidates: the kinks (s_P = 0, s_Q = 0, and w = 0 where the hinges have
+    # friction), then the smooth balance of each sign pattern of (s_P, s_Q, w)
+    # (of (s_P, s_Q) alone without hinge friction); the first of least power wins,
+    # a NaN never (none below inf: the first).
     best, g0, g1 = np.inf, -(cc / c) / n_p, (sc / c) / n_p
+    hinged = k_h > 0.0
     for j in range(11):
         kappa = room = 0.0
         if j == 0:
@@ -60,15 +65,21 @@ def gains(x, y, c, s, u1, u2, p, with_u):
         elif j == 1:
             w = (a1 / c) / n_q
         elif j == 2:
-            w = 0.0 * beta
+            if not hinged:
+                continue
+            w = 0.0
         else:
+            sh = 1.0 if (j - 3) % 2 == 0 else -1.0
+            if sh < 0.0 and not hinged:
+                continue
             sp = 1.0 if j < 7 else -1.0
             sq = 1.0 if (j - 3) % 4 < 2 else -1.0
-            sh = 1.0 if (j - 3) % 2 == 0 else -1.0
-            kappa = k_g * (sp * n_p + sq * n_q) + k_h * sh - e
-            if not kappa * kappa < alpha_:
-                continue  # the kinks' slopes outweigh the smooth part
+            kappa = k_g * (sp * n_p + sq * n_q) - e
+            if hinged:
+                kappa = kappa + sh * k_h
             room = alpha_ - kappa * kappa
+            if room <= 0.0:
+                continue  # the kinks' slopes outweigh the smooth part
             w = (-beta - kappa * math.sqrt(d / room)) / alpha_
         power = (
             math.sqrt(max(alpha_ * w * w + 2 * beta * w + gamma, 0.0))
@@ -83,7 +94,7 @@ def gains(x, y, c, s, u1, u2, p, with_u):
             elif j == 1:
                 g0, g1 = (sc / c) / n_q, (cc / c) / n_q
             elif j == 2:
-                g0, g1 = 0.0 * beta, 0.0 * beta
+                g0, g1 = 0.0, 0.0
             else:
                 half = kappa / (2 * math.sqrt(d * room))
                 g0, g1 = (-gb0 - half * gd0) / alpha_, (-gb1 - half * gd1) / alpha_
