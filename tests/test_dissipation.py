@@ -357,3 +357,25 @@ def test_where_thetadot_passes_through_zero_the_gains_are_still_its_gradient():
             )
         )[:, 0]
         assert np.allclose(one, fd, rtol=1e-5, atol=1e-6) and np.allclose(batch, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_where_no_cache_can_be_written_the_kernel_compiles_in_memory():
+    """numba refuses ``cache=True`` where it can write its cache nowhere (a
+    read-only install and home: no cache locator); ``least_dissipation`` then
+    compiles without it and gives the same gains."""
+    import subprocess
+    import sys
+
+    from stage_twin import least_dissipation
+
+    params = (-47.5e-3, 47.5e-3, 39.21e-3, 39.21e-3, 1.8e-3, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0)
+    call = f"gains(1e-3, -2e-3, 0.995, 0.0998, 1e-3, -2e-3, {params}, True)"
+    code = (
+        "import numba.core.caching as caching\n"
+        "caching.CacheImpl._locator_classes = []\n"
+        "from stage_twin.least_dissipation import gains\n"
+        f"print(repr({call}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == repr(eval(call, {"gains": least_dissipation.gains}))

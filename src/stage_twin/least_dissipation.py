@@ -25,7 +25,17 @@ from numba import njit
 __all__ = ["gains", "gains_many"]
 
 
-@njit(cache=True)
+def _compiled(function):
+    """``numba.njit`` with its on-disk cache where one can be written (beside
+    this file, else the user's cache folder), else without it (a read-only
+    install and home: each process compiles again, 0.6 s)."""
+    try:
+        return njit(cache=True)(function)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+        return njit(function)
+
+
+@_compiled
 def gains(x, y, c, s, u1, u2, p, with_u):
     """G_theta = (d thetadot / d u1, d thetadot / d u2) [rad/m] at x_O, y_O, C, S
     for tip velocities (u1, u2), ``p`` = (D_x, D_y, C_B x, C_B y, r^2, k_g, k_h,
@@ -101,7 +111,7 @@ def gains(x, y, c, s, u1, u2, p, with_u):
     return g0, g1
 
 
-@njit(cache=True)
+@_compiled
 def gains_many(x, y, c, s, u1, u2, p, with_u, g0, g1):
     """``gains`` at each entry of the 1-D arrays x .. u2 (one length), into g0, g1."""
     for i in range(x.size):
