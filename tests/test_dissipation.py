@@ -368,7 +368,7 @@ def test_where_no_cache_can_be_written_the_kernel_compiles_in_memory():
 
     from stage_twin import least_dissipation
 
-    params = (-47.5e-3, 47.5e-3, 39.21e-3, 39.21e-3, 1.8e-3, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0)
+    params = DissipationModel(guide_ratio=0.05, spin_radius=SPIN)._kernel
     call = f"gains(1e-3, -2e-3, 0.995, 0.0998, 1e-3, -2e-3, {params}, True)"
     code = (
         "import numba.core.caching as caching\n"

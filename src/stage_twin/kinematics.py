@@ -271,8 +271,7 @@ class DissipationModel:
             and isinstance(u1, float)
             and isinstance(u2, float)
         ):
-            s = math.sin(theta) if u is not None else float(np.sin(theta))
-            return _least_dissipation().gains(x, y, cos_theta, s, u1, u2, self._kernel, with_u)
+            return _least_dissipation().gains(x, y, cos_theta, math.sin(theta), u1, u2, self._kernel, with_u)
         args = np.broadcast_arrays(*(np.asarray(v, float) for v in (x, y, cos_theta, np.sin(theta), u1, u2)))
         flat = [np.ascontiguousarray(a).ravel() for a in args]
         g0, g1 = np.empty(flat[0].size), np.empty(flat[0].size)

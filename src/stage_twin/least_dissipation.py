@@ -97,15 +97,13 @@ def gains(x, y, c, s, u1, u2, p, with_u):
             + k_h * abs(w)
             - e * w
         )
-        if power < best:
+        if power < best:  # (j = 0: its gradient is already g0, g1)
             best = power
-            if j == 0:
-                g0, g1 = -(cc / c) / n_p, (sc / c) / n_p
-            elif j == 1:
+            if j == 1:
                 g0, g1 = (sc / c) / n_q, (cc / c) / n_q
             elif j == 2:
                 g0, g1 = 0.0, 0.0
-            else:
+            elif j > 2:
                 half = kappa / (2 * math.sqrt(d * room))
                 g0, g1 = (-gb0 - half * gd0) / alpha_, (-gb1 - half * gd1) / alpha_
     return g0, g1
